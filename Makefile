@@ -1,0 +1,23 @@
+# Quick start: `make demo` (the main job end to end, offline, on the CPU) and `make test`.
+SHELL := /bin/bash
+PY := .venv/bin/python
+export MUJOCO_GL ?= egl
+export HF_HUB_OFFLINE ?= 1
+export TOKENIZERS_PARALLELISM ?= false
+DEMO_DIR ?= outputs/demo
+
+.PHONY: setup demo test lint bench
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	$(PY) examples/demo.py --output_dir=$(DEMO_DIR)
+
+test: setup
+	$(PY) -m pytest -q tests
+
+lint: setup
+	.venv/bin/ruff check .
+
+bench: setup
+	bash benchmarks/run_all.sh
