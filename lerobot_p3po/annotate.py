@@ -1,0 +1,426 @@
+"""`lerobot-p3po annotate`: click K points on ONE frame of ONE demonstration (paper §IV-A).
+
+    lerobot-p3po annotate --dataset.repo_id=local/xarm_lift --dataset.root=DIR \
+        [--episode=0 --frame=0 --camera=observation.image] --output=annotation.json
+
+reads that frame and serves a page on 127.0.0.1 (the URL is printed; a browser opens when one
+can): click adds a point, drag moves it, Delete removes the selected one, labels are editable,
+Ctrl+Z undoes, Save validates and writes the annotation, and the command exits.
+
+Without a person:
+    --points='[[x, y], ...]' [--labels='["handle", "lid"]']   the given pixels
+    --from_landmarks=cube_top_center,left_fingertip           (sim) the ground-truth projections of
+                                                              the frame's observation.landmarks_px
+
+Points are in the frame's own pixels, OpenCV convention: pixel centres at integer coordinates.
+The annotation JSON records the source (repo_id, episode, frame, camera) and the reference
+frame is saved as a PNG beside it (see lerobot_p3po.annotation).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+import threading
+import time
+import webbrowser
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import draccus
+import numpy as np
+
+from lerobot_p3po.annotation import Annotation, AnnotationError
+from lerobot_p3po.errors import P3POError
+
+log = logging.getLogger("lerobot_p3po.annotate")
+LANDMARKS_KEY = "observation.landmarks_px"
+VISIBLE_KEY = "observation.landmarks_visible"
+WEB_FILES = {  # what the page server may send: name -> content type
+    "annotate.html": "text/html; charset=utf-8",
+    "annotate.js": "text/javascript; charset=utf-8",
+    "annotate.css": "text/css; charset=utf-8",
+}
+
+
+@dataclass
+class DatasetSourceConfig:
+    repo_id: str = ""  # the dataset to annotate, e.g. local/xarm_lift
+    root: str | None = None  # its folder on disk; default: outputs/datasets/<repo_id>
+
+
+@dataclass
+class AnnotateConfig:
+    dataset: DatasetSourceConfig = field(default_factory=DatasetSourceConfig)
+    episode: int = 0  # episode index of the reference demonstration
+    frame: int = 0  # frame index inside that episode
+    camera: str = "observation.image"  # which camera key to annotate
+    output: str = "annotation.json"  # the annotation file; the reference PNG is written beside it
+    points: str | None = None  # JSON [[x, y], ...]: write the annotation without the page
+    labels: str | None = None  # JSON list or comma-separated names, one per point (default p0, p1, ...)
+    from_landmarks: str | None = None  # sim: comma-separated landmark names, ground truth as clicks
+    host: str = "127.0.0.1"  # the page server listens here only
+    port: int = 0  # 0: any free port
+    open_browser: bool = True  # open the page in the default browser when there is a display
+    timeout_s: float = 0.0  # give up (without writing) after this many seconds; 0: wait for Save
+
+
+# ---- reading the reference frame ------------------------------------------------------------------
+
+
+@dataclass
+class Frame:
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    repo_id: str
+    episode: int
+    frame: int
+    camera: str
+    row: dict  # the frame's non-visual columns (numpy), e.g. observation.landmarks_px
+    features: dict  # the dataset's feature descriptions
+
+
+def resolve_root(repo_id: str, root: str | None) -> Path:
+    if root:
+        return Path(root).expanduser()
+    default = Path("outputs/datasets") / repo_id
+    if (default / "meta/info.json").is_file():
+        return default
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    return Path(HF_LEROBOT_HOME) / repo_id
+
+
+def read_frame(repo_id: str, root: str | None, episode: int, frame: int, camera: str) -> Frame:
+    """Decode one camera of one frame of a LeRobotDataset v3 on disk (offline)."""
+    if not repo_id:
+        raise P3POError("no dataset given: pass --dataset.repo_id=... and --dataset.root=DIR")
+    path = resolve_root(repo_id, root)
+    if not (path / "meta/info.json").is_file():
+        raise P3POError(
+            f"no LeRobotDataset at {path} (meta/info.json is missing): pass the dataset's folder as "
+            "--dataset.root, or record one with `lerobot-p3po record`"
+        )
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a dataset on disk needs no Hub
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(repo_id, root=path)
+    if not 0 <= episode < meta.total_episodes:
+        raise P3POError(
+            f"episode {episode} is out of range: {repo_id} has {meta.total_episodes} episodes "
+            f"(0..{meta.total_episodes - 1})"
+        )
+    colour_cams = [k for k in meta.camera_keys if k not in meta.depth_keys]
+    if camera not in meta.camera_keys:
+        raise P3POError(
+            f"camera '{camera}' is not in {repo_id}: pass --camera= one of {', '.join(colour_cams) or '(none)'}"
+        )
+    if camera in meta.depth_keys:
+        raise P3POError(
+            f"'{camera}' is a depth map: annotate a colour camera ({', '.join(colour_cams) or 'none found'})"
+        )
+    length = int(meta.episodes[episode]["length"])
+    if not 0 <= frame < length:
+        raise P3POError(f"frame {frame} is out of range: episode {episode} has {length} frames (0..{length - 1})")
+
+    ds = LeRobotDataset(repo_id, root=path, episodes=[episode])
+    rows = ds.hf_dataset
+    start = next(i for i, e in enumerate(rows["episode_index"]) if int(e) == episode)
+    visual = set(meta.camera_keys)
+    scalar_cols = [c for c in rows.column_names if c not in visual]
+    row = {k: np.asarray(v) for k, v in rows.select_columns(scalar_cols)[start + frame].items()}
+    if int(row["frame_index"]) != frame:
+        raise P3POError(f"episode {episode} of {repo_id} is not stored in frame order: re-record it")
+
+    if camera in meta.video_keys:  # decode this camera at this timestamp only
+        from lerobot.datasets.video_utils import decode_video_frames
+
+        ep = meta.episodes[episode]
+        ts = float(ep[f"videos/{camera}/from_timestamp"]) + float(row["timestamp"])
+        video = path / meta.get_video_file_path(episode, camera)
+        chw = decode_video_frames(video, [ts], ds.tolerance_s, ds._video_backend, return_uint8=True)[0]
+        image = chw.permute(1, 2, 0).numpy()
+    else:
+        chw = rows.select_columns([camera])[start + frame][camera]  # float in [0, 1]
+        image = (np.asarray(chw).transpose(1, 2, 0) * 255.0).round().clip(0, 255).astype(np.uint8)
+    image = np.ascontiguousarray(image[..., :3], dtype=np.uint8)
+    return Frame(image, repo_id, episode, frame, camera, row, dict(meta.features))
+
+
+# ---- the three ways to get points -----------------------------------------------------------------
+
+
+def parse_points(text: str) -> list[list[float]]:
+    try:
+        pts = json.loads(text)
+        arr = np.asarray(pts, dtype=np.float64)
+    except (json.JSONDecodeError, ValueError, TypeError):
+        raise P3POError(f"--points must be JSON like '[[x0, y0], [x1, y1]]', got {text!r}") from None
+    if arr.ndim != 2 or arr.shape[1] != 2 or not np.isfinite(arr).all():
+        raise P3POError(f"--points must be a list of [x, y] pairs of finite numbers, got {text!r}")
+    return arr.tolist()
+
+
+def parse_labels(text: str) -> list[str]:
+    text = text.strip()
+    if text.startswith("["):
+        try:
+            labels = json.loads(text)
+        except json.JSONDecodeError:
+            raise P3POError(f"--labels must be a JSON list of strings or comma-separated, got {text!r}") from None
+        if not isinstance(labels, list) or not all(isinstance(s, str) for s in labels):
+            raise P3POError(f"--labels must be a list of strings, got {text!r}")
+    else:
+        labels = [s.strip() for s in text.split(",")]
+    if any(not s for s in labels):
+        raise P3POError(f"--labels has an empty label in {text!r}: give every point a name")
+    return labels
+
+
+def default_labels(n: int) -> list[str]:
+    return [f"p{i}" for i in range(n)]
+
+
+def landmark_points(frame: Frame, names_text: str) -> tuple[list[list[float]], list[str]]:
+    """The ground-truth projections of the named landmarks in this frame: a perfect click."""
+    feat = frame.features.get(LANDMARKS_KEY)
+    if feat is None or LANDMARKS_KEY not in frame.row:
+        raise P3POError(
+            f"{frame.repo_id} has no {LANDMARKS_KEY} column: --from_landmarks needs a sim dataset "
+            "(lerobot-p3po record); click the points instead"
+        )
+    cols = feat.get("names")
+    if isinstance(cols, dict):  # {"axes": [...]} style
+        cols = next(iter(cols.values()), None)
+    cols = list(cols or [])
+    available = [c[:-2] for c in cols if c.endswith(".u") and f"{c[:-2]}.v" in cols]
+    wanted = [s.strip() for s in names_text.split(",") if s.strip()]
+    if not wanted:
+        raise P3POError(f"--from_landmarks is empty: name some of {', '.join(available)}")
+    unknown = [n for n in wanted if n not in available]
+    if unknown:
+        raise P3POError(f"unknown landmark(s) {', '.join(unknown)}: choose from {', '.join(available)}")
+    if len(set(wanted)) != len(wanted):
+        raise P3POError(f"--from_landmarks names a landmark twice ({names_text}): name each once")
+    values = np.asarray(frame.row[LANDMARKS_KEY], dtype=np.float64).ravel()
+    points = [[float(values[cols.index(f"{n}.u")]), float(values[cols.index(f"{n}.v")])] for n in wanted]
+    vis_names = (frame.features.get(VISIBLE_KEY) or {}).get("names") or []
+    if VISIBLE_KEY in frame.row and isinstance(vis_names, list):
+        vis = np.asarray(frame.row[VISIBLE_KEY]).ravel()
+        hidden = [n for n in wanted if n in vis_names and vis[vis_names.index(n)] < 0.5]
+        if hidden:
+            log.warning("landmark(s) %s are occluded in frame %d: a person could not click them", hidden, frame.frame)
+    return points, wanted
+
+
+def build_annotation(frame: Frame, points: list[list[float]], labels: list[str],
+                     landmarks: list[str] | None = None) -> Annotation:
+    h, w = frame.image.shape[:2]
+    return Annotation(
+        points=[[float(x), float(y)] for x, y in points],
+        labels=[str(s) for s in labels],
+        image_size=[int(h), int(w)],
+        source_repo_id=frame.repo_id,
+        episode=frame.episode,
+        frame=frame.frame,
+        camera=frame.camera,
+        landmarks=landmarks,
+        image=frame.image,
+    )
+
+
+def output_path(text: str) -> Path:
+    path = Path(text).expanduser()
+    if path.suffix.lower() != ".json":
+        raise P3POError(f"--output must end in .json (the PNG goes beside it), got {text!r}")
+    if path.is_dir():
+        raise P3POError(f"--output {text!r} is a folder: give a file name like {path / 'annotation.json'}")
+    return path
+
+
+def report(ann: Annotation, path: Path) -> None:
+    pts = ", ".join(f"{lab}=({x:.2f}, {y:.2f})" for lab, (x, y) in zip(ann.labels, ann.points, strict=True))
+    print(f"wrote {path} ({ann.num_points} points: {pts}) and {path.with_suffix('.png').name} beside it")
+
+
+# ---- the page ---------------------------------------------------------------------------------------
+
+
+def web_file(name: str) -> bytes:
+    return resources.files("lerobot_p3po").joinpath("web", name).read_bytes()
+
+
+class AnnotationServer:
+    """The local page: GET / (page), /frame.png, /api/info; POST /api/save (validate, write, exit)."""
+
+    def __init__(self, frame: Frame, output: Path, host: str = "127.0.0.1", port: int = 0):
+        self.frame, self.output = frame, output
+        ok, png = cv2.imencode(".png", cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
+        assert ok
+        self.png = png.tobytes()
+        self.saved: Annotation | None = None
+        self.httpd = ThreadingHTTPServer((host, port), self._handler())
+        self.httpd.daemon_threads = True
+
+    @property
+    def url(self) -> str:
+        host, port = self.httpd.server_address[:2]
+        return f"http://{host}:{port}/"
+
+    def info(self) -> dict:
+        f = self.frame
+        h, w = f.image.shape[:2]
+        return {"repo_id": f.repo_id, "episode": f.episode, "frame": f.frame, "camera": f.camera,
+                "width": w, "height": h, "output": str(self.output)}
+
+    def save(self, body: dict) -> Annotation:
+        """Validate what the page sent and write it; AnnotationError/P3POError say what is wrong."""
+        points, labels = body.get("points"), body.get("labels")
+        if not isinstance(points, list) or not isinstance(labels, list):
+            raise P3POError("the page sent no points/labels lists: reload the page")
+        try:
+            pts = [[float(x), float(y)] for x, y in points]
+        except (TypeError, ValueError):
+            raise P3POError("points must be [x, y] numbers: reload the page") from None
+        if not np.isfinite(np.asarray(pts, dtype=np.float64)).all():
+            raise P3POError("points must be finite numbers: reload the page")
+        if not all(isinstance(s, str) for s in labels):
+            raise P3POError("labels must be text")
+        labels = [s.strip() for s in labels]
+        if any(not s for s in labels):
+            raise AnnotationError("a label is empty: give every point a name")
+        ann = build_annotation(self.frame, pts, labels).validate()
+        ann.save(self.output)
+        self.saved = ann
+        return ann
+
+    def _handler(self):
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, fmt, *args):  # keep the terminal for what matters
+                log.debug("%s " + fmt, self.address_string(), *args)
+
+            def _send(self, status: int, body: bytes, ctype: str) -> None:
+                self.send_response(status)
+                self.send_header("Content-Type", ctype)
+                self.send_header("Content-Length", str(len(body)))
+                self.send_header("Cache-Control", "no-store")
+                self.end_headers()
+                self.wfile.write(body)
+
+            def _json(self, status: int, obj: dict) -> None:
+                self._send(status, json.dumps(obj).encode(), "application/json")
+
+            def do_GET(self):  # noqa: N802 (http.server's naming)
+                name = self.path.split("?", 1)[0].lstrip("/") or "annotate.html"
+                if name == "frame.png":
+                    self._send(HTTPStatus.OK, server.png, "image/png")
+                elif name == "api/info":
+                    self._json(HTTPStatus.OK, server.info())
+                elif name in WEB_FILES:
+                    self._send(HTTPStatus.OK, web_file(name), WEB_FILES[name])
+                else:
+                    self._send(HTTPStatus.NOT_FOUND, b"not found", "text/plain")
+
+            def do_POST(self):  # noqa: N802
+                if self.path != "/api/save":
+                    return self._send(HTTPStatus.NOT_FOUND, b"not found", "text/plain")
+                if server.saved is not None:
+                    return self._json(HTTPStatus.CONFLICT, {"error": "already saved: the command has finished"})
+                try:
+                    n = int(self.headers.get("Content-Length", "0"))
+                    body = json.loads(self.rfile.read(n) or b"{}")
+                    if not isinstance(body, dict):
+                        raise ValueError
+                except ValueError:
+                    return self._json(HTTPStatus.BAD_REQUEST, {"error": "the page sent bad JSON: reload it"})
+                try:
+                    ann = server.save(body)
+                except P3POError as e:
+                    return self._json(HTTPStatus.BAD_REQUEST, {"error": str(e)})
+                self._json(HTTPStatus.OK, {"ok": True, "path": str(server.output), "num_points": ann.num_points})
+                # answer first, then stop serve_forever (which runs in another thread)
+                threading.Thread(target=server.httpd.shutdown, daemon=True).start()
+
+        return Handler
+
+    def serve(self, timeout_s: float = 0.0) -> Annotation:
+        """Serve until the page saves (or timeout_s passes: P3POError)."""
+        timer = None
+        if timeout_s > 0:
+            timer = threading.Timer(timeout_s, self.httpd.shutdown)
+            timer.daemon = True
+            timer.start()
+        try:
+            self.httpd.serve_forever(poll_interval=0.1)
+        finally:
+            if timer is not None:
+                timer.cancel()
+            self.httpd.server_close()
+        if self.saved is None:
+            raise P3POError(f"no annotation saved within {timeout_s:g} s: nothing written; run the command again")
+        return self.saved
+
+
+def can_open_browser() -> bool:
+    """A GUI browser can open without blocking this terminal (never in CI or over bare ssh)."""
+    if os.environ.get("CI"):
+        return False
+    if sys.platform in ("darwin", "win32"):
+        return True
+    # Without a display, webbrowser falls back to text browsers that take over the terminal.
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def open_in_browser(url: str) -> None:
+    threading.Thread(target=webbrowser.open, args=(url,), daemon=True).start()
+
+
+# ---- command -----------------------------------------------------------------------------------------
+
+
+def run(cfg: AnnotateConfig) -> Annotation:
+    out = output_path(cfg.output)
+    if cfg.points is not None and cfg.from_landmarks is not None:
+        raise P3POError("give either --points or --from_landmarks, not both")
+    if cfg.labels is not None and cfg.points is None:
+        what = "--from_landmarks (labels are the landmark names)" if cfg.from_landmarks else "the page (edit labels there)"
+        raise P3POError(f"--labels goes with --points, not with {what}")
+    pts = parse_points(cfg.points) if cfg.points is not None else None  # fail before decoding
+    labels = parse_labels(cfg.labels) if cfg.labels is not None else None
+    frame = read_frame(cfg.dataset.repo_id, cfg.dataset.root, cfg.episode, cfg.frame, cfg.camera)
+
+    if pts is not None:
+        ann = build_annotation(frame, pts, labels if labels is not None else default_labels(len(pts)))
+        ann.save(out)
+    elif cfg.from_landmarks is not None:
+        pts, names = landmark_points(frame, cfg.from_landmarks)
+        ann = build_annotation(frame, pts, names, landmarks=names)
+        ann.save(out)
+    else:
+        server = AnnotationServer(frame, out, cfg.host, cfg.port)
+        h, w = frame.image.shape[:2]
+        print(f"annotate {frame.repo_id} episode {frame.episode} frame {frame.frame} {frame.camera} ({w}x{h})")
+        print(f"open {server.url}  (click: add point, drag: move, Delete: remove, Ctrl+Z: undo, Save: write)")
+        print(f"remote machine? `ssh -L {server.httpd.server_address[1]}:127.0.0.1:"
+              f"{server.httpd.server_address[1]} HOST` and open the URL locally. Ctrl+C quits without saving.",
+              flush=True)
+        if cfg.open_browser and can_open_browser():
+            open_in_browser(server.url)
+        t0 = time.monotonic()
+        ann = server.serve(cfg.timeout_s)
+        log.info("annotated in %.1f s", time.monotonic() - t0)
+    report(ann, out)
+    return ann
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = draccus.parse(AnnotateConfig, args=sys.argv[1:] if argv is None else list(argv))
+    run(cfg)
+    return 0

@@ -1,0 +1,290 @@
+// P3-PO annotate page: click K points on one frame; the server validates and writes them.
+// Coordinates are ORIGINAL image pixels in the OpenCV convention: the centre of pixel (i, j) is
+// exactly (i, j), so the overlay's viewBox runs from -0.5 to W-0.5 and a click maps linearly.
+"use strict";
+
+const PALETTE = ["#ff5a5f", "#4cd487", "#4c8dff", "#ffc53d", "#c77dff",
+                 "#2ed3d3", "#ff8c42", "#f06bd0", "#a3e048", "#b0b7c3"];
+const HIT_PX = 10;     // screen pixels: a press this close to a point grabs it
+const DRAG_PX = 3;     // screen pixels of motion before a press becomes a drag
+const SVG_NS = "http://www.w3.org/2000/svg";
+
+const $ = (id) => document.getElementById(id);
+const img = $("frame"), svg = $("overlay"), list = $("points"), statusEl = $("status");
+
+const state = { points: [], labels: [], selected: -1 };
+const history = [];
+let W = 0, H = 0, zoom = null, scale = 1, drag = null, done = false, labelEdit = null;
+
+// ---- state and undo --------------------------------------------------------------------------
+const snapshot = () => ({ points: state.points.map((p) => p.slice()), labels: state.labels.slice(),
+                          selected: state.selected });
+function pushHistory(snap) {
+  history.push(snap || snapshot());
+  if (history.length > 1000) history.shift();
+}
+function undo() {
+  if (!history.length || done) return;
+  Object.assign(state, history.pop());
+  setStatus("");
+  render();
+}
+function nextLabel() {
+  const used = new Set(state.labels);
+  let i = 0;
+  while (used.has("p" + i)) i++;
+  return "p" + i;
+}
+function addPoint(x, y) {
+  pushHistory();
+  state.points.push([x, y]);
+  state.labels.push(nextLabel());
+  state.selected = state.points.length - 1;
+  render();
+  return state.selected;
+}
+function removePoint(i) {
+  if (i < 0 || i >= state.points.length || done) return;
+  pushHistory();
+  state.points.splice(i, 1);
+  state.labels.splice(i, 1);
+  state.selected = state.points.length ? Math.min(i, state.points.length - 1) : -1;
+  render();
+}
+const clampX = (x) => Math.min(Math.max(x, 0), W - 1);
+const clampY = (y) => Math.min(Math.max(y, 0), H - 1);
+
+// ---- coordinates -------------------------------------------------------------------------------
+function toImage(e) {  // screen -> image pixel coordinates (sub-pixel)
+  const r = img.getBoundingClientRect();
+  return [(e.clientX - r.left) * W / r.width - 0.5, (e.clientY - r.top) * H / r.height - 0.5];
+}
+function hitTest(e) {  // index of the point nearest the pointer within HIT_PX, or -1
+  const r = img.getBoundingClientRect(), s = r.width / W;
+  let best = -1, bestD = HIT_PX;
+  state.points.forEach(([x, y], i) => {
+    const d = Math.hypot(r.left + (x + 0.5) * s - e.clientX, r.top + (y + 0.5) * s - e.clientY);
+    if (d <= bestD) { best = i; bestD = d; }
+  });
+  return best;
+}
+
+// ---- drawing ---------------------------------------------------------------------------------
+function el(tag, attrs, parent) {
+  const node = document.createElementNS(SVG_NS, tag);
+  for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, v);
+  if (parent) parent.appendChild(node);
+  return node;
+}
+function renderOverlay() {
+  svg.replaceChildren();
+  const k = 1 / scale;  // image pixels per screen pixel
+  state.points.forEach(([x, y], i) => {
+    const colour = PALETTE[i % PALETTE.length], sel = i === state.selected;
+    const g = el("g", { class: "mark" + (sel ? " selected" : ""), "data-i": i }, svg);
+    if (sel) el("circle", { cx: x, cy: y, r: 11 * k, fill: "none", stroke: "#fff", "stroke-width": 2 }, g);
+    el("circle", { cx: x, cy: y, r: 7 * k, fill: "none", stroke: "#000", "stroke-width": 3.5, opacity: 0.6 }, g);
+    el("circle", { cx: x, cy: y, r: 7 * k, fill: "none", stroke: colour, "stroke-width": 2 }, g);
+    for (const [dx, dy] of [[1, 0], [-1, 0], [0, 1], [0, -1]]) {  // crosshair with a gap: the pixel stays visible
+      el("line", { x1: x + dx * 2.5 * k, y1: y + dy * 2.5 * k, x2: x + dx * 5 * k, y2: y + dy * 5 * k,
+                   stroke: colour, "stroke-width": 1.5 }, g);
+    }
+    const t = el("text", { x: x + 10 * k, y: y - 9 * k, fill: colour, "font-size": 13 * k,
+                           "stroke-width": 3 * k }, g);
+    t.textContent = state.labels[i];
+  });
+}
+function labelProblems() {  // per-index message for empty or duplicated labels
+  const counts = {};
+  state.labels.forEach((s) => { counts[s.trim()] = (counts[s.trim()] || 0) + 1; });
+  return state.labels.map((s) => (!s.trim() ? "empty label" : counts[s.trim()] > 1 ? "duplicate label" : ""));
+}
+function renderList() {
+  const n = state.points.length, problems = labelProblems();
+  while (list.children.length > n) list.lastChild.remove();
+  while (list.children.length < n) list.appendChild(makeRow());
+  [...list.children].forEach((row, i) => {
+    row.dataset.i = i;
+    row.classList.toggle("selected", i === state.selected);
+    const sw = row.querySelector(".swatch");
+    sw.style.background = PALETTE[i % PALETTE.length];
+    sw.textContent = i;
+    const input = row.querySelector("input");
+    if (input.value !== state.labels[i] && document.activeElement !== input) input.value = state.labels[i];
+    input.classList.toggle("bad", !!problems[i]);
+    input.title = problems[i];
+    const [x, y] = state.points[i];
+    row.querySelector(".xy").textContent = `${x.toFixed(2)}, ${y.toFixed(2)}`;
+  });
+  $("count").textContent = n;
+  $("empty").hidden = n > 0;
+  $("undo").disabled = !history.length;
+  $("delete").disabled = state.selected < 0;
+}
+function render() {
+  renderOverlay();
+  renderList();
+}
+function makeRow() {
+  const row = document.createElement("li");
+  row.innerHTML = '<span class="swatch"></span><input type="text" spellcheck="false" autocomplete="off">' +
+                  '<span class="xy"></span><button type="button" class="remove" title="Remove this point">×</button>';
+  const idx = () => Number(row.dataset.i);
+  const input = row.querySelector("input");
+  row.addEventListener("pointerdown", (e) => {
+    if (e.target.closest(".remove")) return;
+    state.selected = idx();
+    render();
+  });
+  input.addEventListener("focus", () => { labelEdit = { i: idx(), snap: snapshot(), pushed: false }; });
+  input.addEventListener("input", () => {
+    if (labelEdit && !labelEdit.pushed) { pushHistory(labelEdit.snap); labelEdit.pushed = true; }
+    state.labels[idx()] = input.value;
+    setStatus("");
+    render();
+  });
+  input.addEventListener("blur", () => { labelEdit = null; });
+  input.addEventListener("keydown", (e) => {
+    if (e.key === "Enter" || e.key === "Escape") input.blur();
+  });
+  row.querySelector(".remove").addEventListener("click", () => removePoint(idx()));
+  return row;
+}
+function fit() {
+  if (!W) return;
+  const stage = $("stage"), cs = getComputedStyle(stage);
+  const availW = stage.clientWidth - parseFloat(cs.paddingLeft) - parseFloat(cs.paddingRight) - 2;
+  const availH = stage.clientHeight - parseFloat(cs.paddingTop) - parseFloat(cs.paddingBottom) - 2;
+  const fitScale = Math.min(availW / W, availH / H);
+  // integer magnification keeps every image pixel the same size on screen (crisp)
+  scale = zoom !== null ? zoom : fitScale >= 1 ? Math.floor(fitScale) : fitScale;
+  img.style.width = W * scale + "px";
+  img.style.height = H * scale + "px";
+  $("zoom-level").textContent = "×" + (Number.isInteger(scale) ? scale : scale.toFixed(2));
+  render();
+}
+function setZoom(z) {
+  zoom = z === null ? null : Math.max(1, Math.min(32, Math.round(z)));
+  fit();
+}
+function setStatus(text, kind) {
+  statusEl.textContent = text;
+  statusEl.className = "status" + (kind ? " " + kind : "");
+}
+
+// ---- pointer: click adds at once (no dialog), drag moves -------------------------------------
+svg.addEventListener("pointerdown", (e) => {
+  if (e.button !== 0 || done || !W) return;
+  e.preventDefault();
+  if (document.activeElement && document.activeElement.blur) document.activeElement.blur();
+  let i = hitTest(e), pushed = false;
+  const [x, y] = toImage(e);
+  if (i < 0) {
+    i = addPoint(clampX(x), clampY(y));
+    pushed = true;  // moving the point just added is part of adding it
+  } else {
+    state.selected = i;
+    render();
+  }
+  const [px, py] = state.points[i];
+  drag = { i, x0: e.clientX, y0: e.clientY, dx: px - x, dy: py - y, moved: false, pushed };
+  svg.setPointerCapture(e.pointerId);
+});
+svg.addEventListener("pointermove", (e) => {
+  const [x, y] = toImage(e);
+  $("cursor").textContent = x >= -0.5 && y >= -0.5 && x < W - 0.5 && y < H - 0.5
+    ? `${x.toFixed(2)}, ${y.toFixed(2)}` : "–";
+  if (!drag) {
+    svg.classList.toggle("over-point", hitTest(e) >= 0);
+    return;
+  }
+  if (!drag.moved && Math.hypot(e.clientX - drag.x0, e.clientY - drag.y0) < DRAG_PX) return;
+  if (!drag.moved) {
+    if (!drag.pushed) pushHistory();
+    drag.moved = true;
+    svg.classList.add("dragging");
+  }
+  state.points[drag.i] = [clampX(x + drag.dx), clampY(y + drag.dy)];
+  render();
+});
+function endDrag() {
+  drag = null;
+  svg.classList.remove("dragging");
+}
+svg.addEventListener("pointerup", endDrag);
+svg.addEventListener("pointercancel", endDrag);
+svg.addEventListener("pointerleave", () => { if (!drag) $("cursor").textContent = "–"; });
+svg.addEventListener("contextmenu", (e) => {  // right-click a point: remove it
+  e.preventDefault();
+  const i = hitTest(e);
+  if (i >= 0) removePoint(i);
+});
+
+// ---- keys --------------------------------------------------------------------------------------
+document.addEventListener("keydown", (e) => {
+  const mod = e.ctrlKey || e.metaKey;
+  if (mod && e.key.toLowerCase() === "s") { e.preventDefault(); save(); return; }
+  if (e.target instanceof HTMLInputElement) return;  // typing a label: the input's own keys
+  if (mod && !e.shiftKey && e.key.toLowerCase() === "z") { e.preventDefault(); undo(); return; }
+  if (mod || done) return;
+  const i = state.selected;
+  if ((e.key === "Delete" || e.key === "Backspace") && i >= 0) { e.preventDefault(); removePoint(i); return; }
+  if (e.key === "Escape") { state.selected = -1; render(); return; }
+  if (e.key === "+" || e.key === "=") { setZoom(scale + 1); return; }
+  if (e.key === "-") { setZoom(scale - 1); return; }
+  if (e.key === "0") { setZoom(null); return; }
+  const step = e.shiftKey ? 0.1 : 1;
+  const nudge = { ArrowLeft: [-step, 0], ArrowRight: [step, 0], ArrowUp: [0, -step], ArrowDown: [0, step] }[e.key];
+  if (nudge && i >= 0) {
+    e.preventDefault();
+    pushHistory();
+    const [x, y] = state.points[i];
+    state.points[i] = [clampX(x + nudge[0]), clampY(y + nudge[1])];
+    render();
+  }
+});
+
+// ---- buttons and saving ------------------------------------------------------------------------
+$("undo").addEventListener("click", undo);
+$("delete").addEventListener("click", () => removePoint(state.selected));
+$("zoom-in").addEventListener("click", () => setZoom(scale + 1));
+$("zoom-out").addEventListener("click", () => setZoom(scale - 1));
+$("zoom-fit").addEventListener("click", () => setZoom(null));
+$("save").addEventListener("click", save);
+
+async function save() {
+  if (done) return;
+  setStatus("saving…");
+  let res, body;
+  try {
+    res = await fetch("api/save", {
+      method: "POST", headers: { "Content-Type": "application/json" },
+      body: JSON.stringify({ points: state.points, labels: state.labels.map((s) => s.trim()) }),
+    });
+    body = await res.json();
+  } catch (err) {
+    setStatus("could not reach the annotate command (has it exited?): " + err, "error");
+    return;
+  }
+  if (!res.ok) { setStatus(body.error || "save failed", "error"); return; }
+  done = true;
+  document.body.classList.add("done");
+  state.selected = -1;
+  render();
+  setStatus(`saved ${body.num_points} points to ${body.path}. The command has finished; you can close this tab.`, "ok");
+}
+window.addEventListener("beforeunload", (e) => {
+  if (!done && state.points.length) e.preventDefault();
+});
+window.addEventListener("resize", fit);
+
+(async function init() {
+  const info = await (await fetch("api/info")).json();
+  W = info.width; H = info.height;
+  svg.setAttribute("viewBox", `-0.5 -0.5 ${W} ${H}`);
+  $("source").textContent =
+    `${info.repo_id} · episode ${info.episode} · frame ${info.frame} · ${info.camera} · ${W}×${H}`;
+  $("output").textContent = "→ " + info.output;
+  if (img.complete) fit(); else img.addEventListener("load", fit, { once: true });
+  fit();
+})();
