@@ -19,6 +19,7 @@ frame is saved as a PNG beside it (see lerobot_p3po.annotation).
 
 from __future__ import annotations
 
+import ast
 import json
 import logging
 import os
@@ -155,11 +156,18 @@ def read_frame(repo_id: str, root: str | None, episode: int, frame: int, camera:
 # ---- the three ways to get points -----------------------------------------------------------------
 
 
+def literal(text: str):
+    """A JSON/Python literal. draccus hands list-looking flags over as str(list): "['a', 'b']"."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return ast.literal_eval(text.strip())
+
+
 def parse_points(text: str) -> list[list[float]]:
     try:
-        pts = json.loads(text)
-        arr = np.asarray(pts, dtype=np.float64)
-    except (json.JSONDecodeError, ValueError, TypeError):
+        arr = np.asarray(literal(text), dtype=np.float64)
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
         raise P3POError(f"--points must be JSON like '[[x0, y0], [x1, y1]]', got {text!r}") from None
     if arr.ndim != 2 or arr.shape[1] != 2 or not np.isfinite(arr).all():
         raise P3POError(f"--points must be a list of [x, y] pairs of finite numbers, got {text!r}")
@@ -170,8 +178,8 @@ def parse_labels(text: str) -> list[str]:
     text = text.strip()
     if text.startswith("["):
         try:
-            labels = json.loads(text)
-        except json.JSONDecodeError:
+            labels = literal(text)
+        except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
             raise P3POError(f"--labels must be a JSON list of strings or comma-separated, got {text!r}") from None
         if not isinstance(labels, list) or not all(isinstance(s, str) for s in labels):
             raise P3POError(f"--labels must be a list of strings, got {text!r}")
@@ -323,6 +331,8 @@ class AnnotationServer:
                     self._send(HTTPStatus.OK, server.png, "image/png")
                 elif name == "api/info":
                     self._json(HTTPStatus.OK, server.info())
+                elif name == "favicon.ico":
+                    self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
                 elif name in WEB_FILES:
                     self._send(HTTPStatus.OK, web_file(name), WEB_FILES[name])
                 else:

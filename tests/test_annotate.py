@@ -1,0 +1,279 @@
+"""`lerobot-p3po annotate`: the non-interactive paths, the page server's API and the errors."""
+
+from __future__ import annotations
+
+import json
+import threading
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from lerobot_p3po import annotate, cli
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.errors import P3POError
+
+REPO = "local/annotate_test"
+LANDMARKS = ("cube_top_center", "left_fingertip", "gripper_center")
+EPISODES, FRAMES, SIZE = 2, 3, 224
+
+
+def picture(episode: int, frame: int) -> np.ndarray:
+    """A synthetic frame: a gradient with a white square that moves with frame and episode."""
+    img = np.zeros((SIZE, SIZE, 3), np.uint8)
+    img[..., 0] = np.arange(SIZE, dtype=np.uint8)[None, :]
+    img[..., 2] = np.arange(SIZE, dtype=np.uint8)[:, None]
+    y0, x0 = 40 + 20 * frame, 60 + 50 * episode
+    img[y0:y0 + 24, x0:x0 + 24] = 255
+    return img
+
+
+def landmarks(episode: int, frame: int) -> np.ndarray:
+    """[u0, v0, u1, v1, ...]: sub-pixel values that differ per frame; gripper_center off-image."""
+    return np.array([72.25 + frame, 52.5 + 10 * episode, 30.75, 100.0 + frame, 250.0, 10.0], np.float32)
+
+
+def make_dataset(root: Path, visual: str) -> Path:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    feats = {
+        "observation.image": {"dtype": visual, "shape": (SIZE, SIZE, 3), "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]},
+        "action": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]},
+        "observation.landmarks_px": {"dtype": "float32", "shape": (2 * len(LANDMARKS),),
+                                     "names": [f"{n}.{c}" for n in LANDMARKS for c in ("u", "v")]},
+        "observation.landmarks_visible": {"dtype": "float32", "shape": (len(LANDMARKS),),
+                                          "names": list(LANDMARKS)},
+    }
+    if visual == "video":  # a second camera, to check that only the asked one matters
+        feats["observation.images.wrist"] = dict(feats["observation.image"])
+    ds = LeRobotDataset.create(REPO, fps=10, features=feats, root=root, use_videos=visual == "video")
+    for e in range(EPISODES):
+        for f in range(FRAMES):
+            frame = {"observation.image": picture(e, f), "observation.state": np.zeros(2, np.float32),
+                     "action": np.zeros(2, np.float32), "observation.landmarks_px": landmarks(e, f),
+                     "observation.landmarks_visible": np.array([1, 0, 1], np.float32), "task": "lift"}
+            if visual == "video":
+                frame["observation.images.wrist"] = 255 - picture(e, f)
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+@pytest.fixture(scope="module")
+def video_ds(tmp_path_factory) -> Path:
+    return make_dataset(tmp_path_factory.mktemp("ds") / "video", "video")
+
+
+@pytest.fixture(scope="module")
+def image_ds(tmp_path_factory) -> Path:
+    return make_dataset(tmp_path_factory.mktemp("ds") / "image", "image")
+
+
+def cmd(root: Path, out: Path, *flags: str) -> list[str]:
+    return [f"--dataset.repo_id={REPO}", f"--dataset.root={root}", f"--output={out}", *flags]
+
+
+def cli_error(capsys, argv: list[str]) -> str:
+    assert cli.main(["annotate", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and err[-1].startswith("error: "), err
+    assert "Traceback" not in "\n".join(err)
+    return err[-1]
+
+
+# ---- the non-interactive paths --------------------------------------------------------------------
+
+
+def test_points_write_json_and_png_in_original_pixels(image_ds, tmp_path):
+    out = tmp_path / "sub" / "ann.json"
+    assert annotate.main(cmd(image_ds, out, "--episode=1", "--frame=2", "--points=[[12.25, 40.5], [223, 0]]",
+                             '--labels=["handle", "lid"]')) == 0
+    d = json.loads(out.read_text())
+    assert d["points"] == [[12.25, 40.5], [223.0, 0.0]]  # sub-pixel kept, edges allowed
+    assert d["labels"] == ["handle", "lid"]
+    assert d["image_size"] == [SIZE, SIZE]
+    assert (d["source_repo_id"], d["episode"], d["frame"], d["camera"]) == (REPO, 1, 2, "observation.image")
+    assert d["created"] and d["image_file"] == "ann.png" and d["landmarks"] is None
+    png = cv2.cvtColor(cv2.imread(str(out.with_suffix(".png"))), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(png, picture(1, 2))  # image datasets are lossless: exact frame
+    ann = Annotation.load(out)
+    assert ann.labels == ["handle", "lid"] and ann.image.shape == (SIZE, SIZE, 3)
+
+
+def test_video_frame_is_the_asked_one(video_ds, tmp_path):
+    out = tmp_path / "ann.json"
+    annotate.main(cmd(video_ds, out, "--episode=1", "--frame=1", "--points=[[5, 5]]"))
+    png = cv2.cvtColor(cv2.imread(str(out.with_suffix(".png"))), cv2.COLOR_BGR2RGB).astype(float)
+    errs = {(e, f): np.abs(png - picture(e, f)).mean() for e in range(EPISODES) for f in range(FRAMES)}
+    assert min(errs, key=errs.get) == (1, 1) and errs[(1, 1)] < 3.0  # lossy video, right frame
+    assert json.loads(out.read_text())["labels"] == ["p0"]  # default labels
+
+
+def test_other_camera(video_ds, tmp_path):
+    out = tmp_path / "wrist.json"
+    annotate.main(cmd(video_ds, out, "--camera=observation.images.wrist", "--points=[[5, 5], [6, 7]]",
+                      "--labels=a,b"))
+    d = json.loads(out.read_text())
+    assert d["camera"] == "observation.images.wrist" and d["labels"] == ["a", "b"]
+    png = cv2.cvtColor(cv2.imread(str(out.with_suffix(".png"))), cv2.COLOR_BGR2RGB).astype(float)
+    assert np.abs(png - (255 - picture(0, 0))).mean() < 3.0
+
+
+def test_from_landmarks_is_a_perfect_click(image_ds, tmp_path):
+    out = tmp_path / "lm.json"
+    annotate.main(cmd(image_ds, out, "--episode=1", "--frame=2", "--from_landmarks=left_fingertip,cube_top_center"))
+    d = json.loads(out.read_text())
+    lm = landmarks(1, 2)
+    assert d["points"] == [[float(lm[2]), float(lm[3])], [float(lm[0]), float(lm[1])]]  # order as asked
+    assert d["labels"] == d["landmarks"] == ["left_fingertip", "cube_top_center"]
+
+
+# ---- errors: one line each ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--episode=2"], "episode 2 is out of range: local/annotate_test has 2 episodes (0..1)"),
+    (["--episode=-1"], "episode -1 is out of range"),
+    (["--frame=3"], "frame 3 is out of range: episode 0 has 3 frames (0..2)"),
+    (["--camera=observation.images.top"],
+     "camera 'observation.images.top' is not in local/annotate_test: pass --camera= one of "
+     "observation.image, observation.images.wrist"),
+    (["--points=[[10, 10], [300, 10]]"], "point 1 (p1) at [300.0, 10.0] is outside the 224x224 image"),
+    (["--points=[[10, 10], [-0.5, 10]]"], "is outside the 224x224 image"),
+    (["--points=[[10, 10], [10.3, 10.2]]"], "points 0 (p0) and 1 (p1) are the same pixel"),
+    (["--points=[[10, 10]]", "--labels=a,b"], "1 points but 2 labels"),
+    (["--points=[[10, 10], [20, 20]]", "--labels=a,a"], "labels must be unique"),
+    (["--points=[[10, 10], [20, 20]]", "--labels=a,"], "--labels has an empty label"),
+    (["--points=[10, 10]"], "--points must be a list of [x, y] pairs"),
+    (["--points=nonsense"], "--points must be JSON like"),
+    (["--points=[]"], "--points must be a list of [x, y] pairs"),
+    (["--from_landmarks=cube_top_center,door_handle"],
+     "unknown landmark(s) door_handle: choose from cube_top_center, left_fingertip, gripper_center"),
+    (["--from_landmarks=gripper_center"], "is outside the 224x224 image"),
+    (["--from_landmarks=left_fingertip,left_fingertip"], "names a landmark twice"),
+    (["--from_landmarks=cube_top_center", "--points=[[1, 1]]"], "either --points or --from_landmarks"),
+    (["--from_landmarks=cube_top_center", "--labels=a"], "--labels goes with --points"),
+])
+def test_bad_input_is_one_line_error(video_ds, tmp_path, capsys, flags, message):
+    out = tmp_path / "ann.json"
+    line = cli_error(capsys, cmd(video_ds, out, *flags))
+    assert message in line, line
+    assert not out.exists() and not out.with_suffix(".png").exists()
+
+
+def test_missing_dataset(tmp_path, capsys):
+    line = cli_error(capsys, cmd(tmp_path / "nowhere", tmp_path / "a.json", "--points=[[1, 1]]"))
+    assert "no LeRobotDataset at" in line and "nowhere" in line
+    line = cli_error(capsys, ["--points=[[1, 1]]"])
+    assert "--dataset.repo_id" in line
+
+
+def test_output_must_be_json(image_ds, tmp_path, capsys):
+    assert "--output must end in .json" in cli_error(capsys, cmd(image_ds, tmp_path / "a.txt", "--points=[[1, 1]]"))
+
+
+def test_no_landmarks_column(tmp_path, capsys):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    feats = {"observation.image": {"dtype": "image", "shape": (8, 8, 3), "names": ["height", "width", "channels"]}}
+    ds = LeRobotDataset.create("local/plain", fps=10, features=feats, root=tmp_path / "plain", use_videos=False)
+    ds.add_frame({"observation.image": np.zeros((8, 8, 3), np.uint8), "task": "t"})
+    ds.save_episode()
+    ds.finalize()
+    line = cli_error(capsys, ["--dataset.repo_id=local/plain", f"--dataset.root={tmp_path / 'plain'}",
+                              f"--output={tmp_path / 'a.json'}", "--from_landmarks=cube_top_center"])
+    assert "has no observation.landmarks_px column" in line
+
+
+# ---- the page server's API (the browser test drives the page itself) -----------------------------
+
+
+def http(url: str, body: dict | None = None) -> tuple[int, bytes]:
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def test_server_validates_then_saves_and_exits(image_ds, tmp_path):
+    frame = annotate.read_frame(REPO, str(image_ds), 0, 1, "observation.image")
+    out = tmp_path / "page.json"
+    server = annotate.AnnotationServer(frame, out)
+    assert server.url.startswith("http://127.0.0.1:")
+    result = {}
+    thread = threading.Thread(target=lambda: result.setdefault("ann", server.serve(timeout_s=60)))
+    thread.start()
+
+    status, page = http(server.url)
+    assert status == 200 and b"annotate.js" in page
+    for name in ("annotate.js", "annotate.css"):
+        assert http(server.url + name)[0] == 200
+    assert http(server.url + "../annotation.py")[0] == 404
+    status, png = http(server.url + "frame.png")
+    img = cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(img, picture(0, 1))
+    info = json.loads(http(server.url + "api/info")[1])
+    assert (info["width"], info["height"], info["episode"], info["frame"]) == (SIZE, SIZE, 0, 1)
+
+    for body, message in [
+        ({"points": [], "labels": []}, "has no points"),
+        ({"points": [[1, 1], [1.2, 1]], "labels": ["a", "b"]}, "same pixel"),
+        ({"points": [[1, 1], [9, 9]], "labels": ["a", "a"]}, "labels must be unique"),
+        ({"points": [[1, 1]], "labels": [" "]}, "a label is empty"),
+        ({"points": [[1, 500]], "labels": ["a"]}, "outside the 224x224 image"),
+        ({"points": [["x", 1]], "labels": ["a"]}, "points must be [x, y] numbers"),
+        ({"nothing": 1}, "no points/labels"),
+    ]:
+        status, reply = http(server.url + "api/save", body)
+        assert status == 400 and message in json.loads(reply)["error"], reply
+    assert not out.exists() and thread.is_alive()  # errors keep the page open
+
+    status, reply = http(server.url + "api/save", {"points": [[3.25, 4.75], [100, 200]], "labels": ["a", "b"]})
+    assert status == 200 and json.loads(reply)["num_points"] == 2
+    thread.join(timeout=10)
+    assert not thread.is_alive()  # saving ends the command
+    ann = Annotation.load(out)
+    assert ann.points == [[3.25, 4.75], [100.0, 200.0]] and ann.labels == ["a", "b"]
+    assert (ann.episode, ann.frame) == (0, 1) and result["ann"].labels == ["a", "b"]
+
+
+def test_server_timeout_writes_nothing(image_ds, tmp_path):
+    frame = annotate.read_frame(REPO, str(image_ds), 0, 0, "observation.image")
+    server = annotate.AnnotationServer(frame, tmp_path / "t.json")
+    with pytest.raises(P3POError, match="no annotation saved within 0.3 s"):
+        server.serve(timeout_s=0.3)
+    assert not (tmp_path / "t.json").exists()
+
+
+def test_never_opens_a_browser_in_ci(monkeypatch):
+    monkeypatch.setenv("CI", "true")
+    assert not annotate.can_open_browser()
+    monkeypatch.delenv("CI")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(annotate.sys, "platform", "linux")
+    assert not annotate.can_open_browser()  # no display: text browsers would take the terminal
+
+
+@pytest.mark.parametrize("text, labels", [
+    ('["handle", "lid"]', ["handle", "lid"]),
+    ("['handle', 'lid']", ["handle", "lid"]),  # what draccus hands over for --labels=[handle, lid]
+    ("handle, lid", ["handle", "lid"]),
+])
+def test_label_flag_forms(text, labels):
+    assert annotate.parse_labels(text) == labels
+
+
+def test_points_flag_forms():
+    assert annotate.parse_points("[[1, 2.5], [3, 4]]") == [[1.0, 2.5], [3.0, 4.0]]
+    assert annotate.parse_points("[[1.0, 2.5]]") == [[1.0, 2.5]]
+    with pytest.raises(P3POError, match="finite"):
+        annotate.parse_points("[[NaN, 1]]")
