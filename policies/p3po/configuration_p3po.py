@@ -1,0 +1,177 @@
+"""`--policy.type=p3po`: the point policy of P3-PO (paper §IV-B), defaults of the official code.
+
+The policy reads only the K annotated points, lifted to 3D and flattened (`observation.keypoints`,
+K*3 values in annotation order), and optionally the robot state. The annotation and the keypoint
+pipeline's settings travel in this config (config.json of every checkpoint), so that lerobot-eval
+can redo correspondence, tracking and lifting online with no other flag.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
+from lerobot.optim import AdamWConfig
+from lerobot.utils.constants import OBS_STATE
+
+from lerobot_p3po.errors import P3POError
+
+OBS_KEYPOINTS = "observation.keypoints"
+# Keys of the `info` dict of the observation.keypoints feature (meta/info.json), written by propagate.
+INFO_ANNOTATION, INFO_PIPELINE = "p3po_annotation", "p3po_pipeline"
+REPRESENTATIONS = ("points", "graph")
+KEYPOINT_SOURCES = ("pipeline", "landmarks")
+
+
+@PreTrainedConfig.register_subclass("p3po")
+@dataclass
+class P3POConfig(PreTrainedConfig):
+    """P3-PO point policy: point MLP encoder -> causal GPT over the history -> MLP action-chunk head."""
+
+    # Inputs / outputs
+    n_obs_steps: int = 10
+    """Observation history length (timesteps the transformer sees, current one included)."""
+    chunk_size: int = 10
+    """Actions predicted at every history position (the current one and chunk_size - 1 ahead)."""
+    n_action_steps: int = 1
+    """Actions executed per model call when temporal ensembling is off (1 <= n <= chunk_size)."""
+    temporal_ensemble_coeff: float | None = 0.01
+    """Weights exp(-coeff * i) over the chunks predicting a step, i = 0 the oldest; null: run chunks."""
+    representation: str = "points"
+    """`points` (flattened 3D points) or `graph` (pairwise 3D distances in annotation order, §V-F)."""
+    use_state: bool = False
+    """Also feed observation.state (proprioception) to the encoder; off in the paper."""
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {"STATE": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD}
+    )
+    """Normalisation of state and action by the processors (the keypoints are normalised in the model)."""
+
+    # Architecture
+    encoder_hidden_dim: int = 512
+    """Hidden width of the point MLP encoder (K*3 -> 512 -> 512 -> dim_model)."""
+    dim_model: int = 256
+    """Transformer width."""
+    n_layers: int = 4
+    """Transformer blocks."""
+    n_heads: int = 4
+    """Attention heads."""
+    dropout: float = 0.1
+    """Dropout in the transformer (embeddings, attention, residual branches)."""
+    head_hidden_dim: int = 256
+    """Hidden width of the deterministic MLP action head (dim_model -> 256 -> 256 -> A*chunk)."""
+
+    # Online keypoints (lerobot-eval)
+    keypoints_source: str = "pipeline"
+    """`pipeline`: correspondence + tracking + lifting on the camera; `landmarks`: the sim's ground truth."""
+    annotation: dict | None = None
+    """The annotation (Annotation.to_dict(with_image=True)), copied from the dataset's meta at training."""
+    pipeline: dict | None = None
+    """The keypoint pipeline settings (dataclasses.asdict(PipelineSettings)), copied like the annotation."""
+    torch_threads: int = 1
+    """torch intra-op threads set by the policy on CPU (the model is small: more threads cost more); 0 leaves torch's choice."""
+
+    # Training preset
+    optimizer_lr: float = 1e-4
+    """AdamW learning rate."""
+    optimizer_weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    optimizer_grad_clip_norm: float = 10.0
+    """Gradient clipping norm."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.representation not in REPRESENTATIONS:
+            raise P3POError(f"unknown --policy.representation={self.representation}: use points or graph")
+        if self.keypoints_source not in KEYPOINT_SOURCES:
+            raise P3POError(f"unknown --policy.keypoints_source={self.keypoints_source}: use pipeline or landmarks")
+        for name in ("n_obs_steps", "chunk_size", "n_action_steps", "n_layers", "n_heads"):
+            if getattr(self, name) < 1:
+                raise P3POError(f"--policy.{name}={getattr(self, name)} must be at least 1")
+        if self.n_action_steps > self.chunk_size:
+            raise P3POError(
+                f"--policy.n_action_steps={self.n_action_steps} exceeds --policy.chunk_size={self.chunk_size}: "
+                "a chunk holds at most chunk_size actions"
+            )
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise P3POError(
+                "temporal ensembling queries the model every step: set --policy.n_action_steps=1, or "
+                "--policy.temporal_ensemble_coeff=null to execute chunks"
+            )
+        if self.dim_model % self.n_heads:
+            raise P3POError(f"--policy.dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}")
+
+    # ---- features ----------------------------------------------------------------------------
+    @property
+    def num_points(self) -> int:
+        return self.input_features[OBS_KEYPOINTS].shape[0] // 3
+
+    def set_dataset_feature_metadata(self, features: dict[str, dict]) -> None:
+        """Called by make_policy with the dataset's features: keeps only the policy's inputs and copies
+        the annotation and pipeline settings of the keypoint feature into this config."""
+        if OBS_KEYPOINTS not in features:
+            raise P3POError(
+                f"the dataset has no {OBS_KEYPOINTS} column: run `lerobot-p3po propagate` on it first"
+            )
+        ft = features[OBS_KEYPOINTS]
+        k3 = int(ft["shape"][0])
+        known = self.input_features.get(OBS_KEYPOINTS) if self.input_features else None
+        if known is not None and known.shape[0] != k3:
+            raise P3POError(
+                f"the policy was made for {known.shape[0] // 3} keypoints but the dataset has {k3 // 3}: "
+                "train from scratch on this dataset or propagate the policy's annotation"
+            )
+        info = ft.get("info") or {}
+        self.annotation = info.get(INFO_ANNOTATION, self.annotation)
+        self.pipeline = info.get(INFO_PIPELINE, self.pipeline)
+        inputs = {OBS_KEYPOINTS: PolicyFeature(type=FeatureType.STATE, shape=(k3,))}
+        if self.use_state:
+            if OBS_STATE not in features:
+                raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
+            inputs[OBS_STATE] = PolicyFeature(type=FeatureType.STATE, shape=tuple(features[OBS_STATE]["shape"]))
+        self.input_features = inputs
+        self.validate_features()
+
+    def validate_features(self) -> None:
+        if not self.input_features or OBS_KEYPOINTS not in self.input_features:
+            raise P3POError(f"p3po needs {OBS_KEYPOINTS} among its inputs: run `lerobot-p3po propagate` first")
+        extra = set(self.input_features) - {OBS_KEYPOINTS, OBS_STATE}
+        for key in extra:  # only the points (+ state) are inputs of this policy
+            self.input_features.pop(key)
+        if not self.use_state:
+            self.input_features.pop(OBS_STATE, None)
+        elif OBS_STATE not in self.input_features:
+            raise P3POError(f"--policy.use_state=true but there is no {OBS_STATE} input: turn it off")
+        k3 = self.input_features[OBS_KEYPOINTS].shape[0]
+        if k3 % 3:
+            raise P3POError(f"{OBS_KEYPOINTS} has {k3} values, not K*3: re-run `lerobot-p3po propagate`")
+        if self.annotation is not None and len(self.annotation["points"]) != k3 // 3:
+            raise P3POError(
+                f"the annotation has {len(self.annotation['points'])} points but {OBS_KEYPOINTS} holds "
+                f"{k3 // 3}: the dataset's keypoints were not propagated from this annotation"
+            )
+        if self.representation == "graph" and k3 // 3 < 2:
+            raise P3POError("--policy.representation=graph needs at least 2 keypoints")
+
+    # ---- LeRobot hooks -----------------------------------------------------------------------
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.n_obs_steps, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        # History position i (i = 0 the oldest) predicts the actions i .. i + chunk_size - 1.
+        return list(range(1 - self.n_obs_steps, self.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> None:
+        return None

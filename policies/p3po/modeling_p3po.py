@@ -1,0 +1,330 @@
+"""P3-PO's point policy (paper §IV-B): points -> MLP encoder -> causal GPT -> action chunks.
+
+Token layout: one token per history step, the encoded points of that step plus a learned action
+token and the step's position; step t attends to steps <= t only. The MLP head reads every
+position and predicts `chunk_size` actions from it; the loss is MSE over every position and chunk
+slot not padded (`action_is_pad`). At deployment the last position's chunk is executed, with
+temporal ensembling over the chunks of previous steps.
+
+Keypoints are normalised inside the model (buffers saved with the weights), so dataset keypoints
+(training) and keypoints computed online from the camera (lerobot-eval) go through the same path.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import Tensor, nn
+
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
+
+from lerobot_p3po.errors import P3POError
+from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
+
+OBS_DEPTH = "observation.depth"
+OBS_INTRINSICS, OBS_EXTRINSICS = "observation.camera_intrinsics", "observation.camera_extrinsics"
+OBS_LANDMARKS_PX, OBS_LANDMARKS_VISIBLE = "observation.landmarks_px", "observation.landmarks_visible"
+MIN_STD = 1e-3  # a coordinate that barely moves in the data is not blown up by online noise
+
+
+# ---- the network (nanoGPT-style) ---------------------------------------------------------------
+def mlp(dims: list[int]) -> nn.Sequential:
+    layers = []
+    for i, (a, b) in enumerate(zip(dims[:-1], dims[1:], strict=True)):
+        layers.append(nn.Linear(a, b))
+        if i < len(dims) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class CausalSelfAttention(nn.Module):
+    def __init__(self, width: int, n_heads: int, dropout: float):
+        super().__init__()
+        self.qkv, self.proj = nn.Linear(width, 3 * width), nn.Linear(width, width)
+        self.n_heads, self.dropout = n_heads, dropout
+        self.resid_drop = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor) -> Tensor:
+        b, t, c = x.shape
+        q, k, v = self.qkv(x).view(b, t, 3, self.n_heads, c // self.n_heads).permute(2, 0, 3, 1, 4)
+        y = F.scaled_dot_product_attention(
+            q, k, v, dropout_p=self.dropout if self.training else 0.0, is_causal=True
+        )
+        return self.resid_drop(self.proj(y.transpose(1, 2).reshape(b, t, c)))
+
+
+class Block(nn.Module):
+    def __init__(self, width: int, n_heads: int, dropout: float):
+        super().__init__()
+        self.ln1, self.ln2 = nn.LayerNorm(width), nn.LayerNorm(width)
+        self.attn = CausalSelfAttention(width, n_heads, dropout)
+        self.mlp = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width), nn.Dropout(dropout))
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x + self.attn(self.ln1(x))
+        return x + self.mlp(self.ln2(x))
+
+
+class PointPolicyNet(nn.Module):
+    """(B, T, D) per-step features -> (B, T, chunk, A) actions; position t sees steps <= t."""
+
+    def __init__(self, cfg: P3POConfig, in_dim: int, action_dim: int):
+        super().__init__()
+        w, self.chunk, self.action_dim = cfg.dim_model, cfg.chunk_size, action_dim
+        self.encoder = mlp([in_dim, cfg.encoder_hidden_dim, cfg.encoder_hidden_dim, w])
+        self.action_token = nn.Parameter(torch.zeros(w))
+        self.pos_emb = nn.Parameter(torch.zeros(cfg.n_obs_steps, w))
+        self.drop = nn.Dropout(cfg.dropout)
+        self.blocks = nn.Sequential(*[Block(w, cfg.n_heads, cfg.dropout) for _ in range(cfg.n_layers)])
+        self.ln_f = nn.LayerNorm(w)
+        self.head = mlp([w, cfg.head_hidden_dim, cfg.head_hidden_dim, action_dim * cfg.chunk_size])
+        nn.init.normal_(self.action_token, std=0.02)
+        nn.init.normal_(self.pos_emb, std=0.02)
+
+    def forward(self, x: Tensor) -> Tensor:
+        b, t, _ = x.shape
+        h = self.drop(self.encoder(x) + self.action_token + self.pos_emb[-t:])
+        h = self.ln_f(self.blocks(h))
+        return self.head(h).view(b, t, self.chunk, self.action_dim)
+
+
+# ---- deployment helpers -----------------------------------------------------------------------
+class TemporalEnsembler:
+    """Averages, for each executed step, every chunk that predicted it: the i-th oldest gets weight
+    exp(-coeff * i) (the oldest weighs most, as in the official code)."""
+
+    def __init__(self, coeff: float, chunk_size: int):
+        self.coeff, self.chunk = coeff, chunk_size
+        self.reset()
+
+    def reset(self) -> None:
+        self.sum: Tensor | None = None  # (B, chunk, A) weighted sums for steps t .. t+chunk-1
+        self.weight = torch.zeros(self.chunk)  # weight sum of each of those steps
+        self.count = torch.zeros(self.chunk)  # chunks received for each of those steps
+
+    def update(self, chunk: Tensor) -> Tensor:
+        """chunk (B, chunk, A) predicted at this step -> (B, A) the action to execute now."""
+        if self.sum is None:
+            self.sum = torch.zeros_like(chunk)
+        w = torch.exp(-self.coeff * self.count).to(chunk)
+        self.sum += w[None, :, None] * chunk
+        self.weight += w.cpu()
+        self.count += 1
+        action = self.sum[:, 0] / self.weight[0].to(chunk)
+        self.sum = torch.cat([self.sum[:, 1:], torch.zeros_like(self.sum[:, :1])], dim=1)
+        self.weight = torch.cat([self.weight[1:], torch.zeros(1)])
+        self.count = torch.cat([self.count[1:], torch.zeros(1)])
+        return action
+
+
+def _landmark_indices(annotation) -> list[int]:
+    from lerobot_p3po.env import LANDMARK_NAMES
+
+    if not annotation.landmarks:
+        raise P3POError(
+            "--policy.keypoints_source=landmarks needs an annotation made from the sim's landmarks "
+            "(Annotation.landmarks is empty): use --policy.keypoints_source=pipeline"
+        )
+    unknown = [n for n in annotation.landmarks if n not in LANDMARK_NAMES]
+    if unknown:
+        raise P3POError(f"unknown landmarks {unknown} in the annotation: use names of {', '.join(LANDMARK_NAMES)}")
+    return [LANDMARK_NAMES.index(n) for n in annotation.landmarks]
+
+
+class LandmarkOracle:
+    """Ground-truth 2D landmarks of the sim, lifted like the pipeline lifts tracked points: an oracle
+    in place of correspondence + tracking, for benchmarks."""
+
+    def __init__(self, annotation, settings):
+        self.index, self.settings = _landmark_indices(annotation), settings
+        self.reset()
+
+    def reset(self) -> None:
+        self._last_3d: np.ndarray | None = None
+
+    def __call__(self, landmarks_px, depth, intrinsics, world_from_camera) -> np.ndarray:
+        from lerobot_p3po.keypoints import lift_points
+
+        pts = np.asarray(landmarks_px, np.float32).reshape(-1, 2)[self.index]
+        if self.settings.depth == "none":
+            return np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1)
+        t = world_from_camera if self.settings.frame == "world" else None
+        p3, valid = lift_points(pts, depth, intrinsics, self.settings.depth_window, t)
+        if self._last_3d is not None:
+            p3[~valid] = self._last_3d[~valid]
+        p3 = np.nan_to_num(p3, nan=0.0)
+        self._last_3d = p3.copy()
+        return p3
+
+
+# ---- the LeRobot policy -----------------------------------------------------------------------
+class P3POPolicy(PreTrainedPolicy):
+    config_class = P3POConfig
+    name = "p3po"
+
+    def __init__(self, config: P3POConfig, dataset_stats: dict | None = None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        if config.torch_threads > 0 and str(config.device).startswith("cpu"):
+            torch.set_num_threads(config.torch_threads)
+        k3 = config.input_features[OBS_KEYPOINTS].shape[0]
+        self.state_dim = config.input_features[OBS_STATE].shape[0] if config.use_state else 0
+        k = k3 // 3
+        point_dim = k3 if config.representation == "points" else k * (k - 1) // 2
+        action_dim = config.output_features[ACTION].shape[0]
+        self.model = PointPolicyNet(config, point_dim + self.state_dim, action_dim)
+        # Keypoint normalisation (mean/std of observation.keypoints over the dataset), saved with the
+        # weights; `graph` divides distances by the mean coordinate std (an isotropic scale).
+        self.register_buffer("kp_mean", torch.zeros(k3))
+        self.register_buffer("kp_std", torch.ones(k3))
+        stats = (dataset_stats or {}).get(OBS_KEYPOINTS)
+        if stats is not None:
+            self.kp_mean.copy_(torch.as_tensor(np.asarray(stats["mean"]), dtype=torch.float32).reshape(k3))
+            self.kp_std.copy_(torch.as_tensor(np.asarray(stats["std"]), dtype=torch.float32).reshape(k3))
+        self._pair_i, self._pair_j = torch.triu_indices(k, k, offset=1)
+        self.reset()
+
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    # ---- features: raw keypoints (+ normalised state) -> per-step model inputs ----------------
+    def point_features(self, keypoints: Tensor, state: Tensor | None = None) -> Tensor:
+        """(..., K*3) raw keypoints (metres) -> (..., D) normalised model input."""
+        k3 = self.kp_mean.shape[0]
+        if keypoints.shape[-1] != k3:
+            raise P3POError(
+                f"the policy was trained on {k3 // 3} keypoints but got {keypoints.shape[-1] / 3:g}: "
+                "use data propagated from the policy's annotation"
+            )
+        if self.config.representation == "points":
+            x = (keypoints - self.kp_mean) / self.kp_std.clamp(min=MIN_STD)
+        else:
+            p = keypoints.unflatten(-1, (-1, 3))
+            d = (p[..., self._pair_i, :] - p[..., self._pair_j, :]).norm(dim=-1)
+            x = d / self.kp_std.mean().clamp(min=MIN_STD)
+        if self.config.use_state:
+            x = torch.cat([x, state], dim=-1)
+        return x
+
+    # ---- training ---------------------------------------------------------------------------
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        if OBS_KEYPOINTS not in batch:
+            raise P3POError(f"the batch has no {OBS_KEYPOINTS}: run `lerobot-p3po propagate` on the dataset")
+        x = self.point_features(batch[OBS_KEYPOINTS], batch.get(OBS_STATE))  # (B, T, D)
+        pred = self.model(x)  # (B, T, C, A)
+        c = self.config.chunk_size
+        target = batch[ACTION].unfold(1, c, 1).transpose(-1, -2)  # (B, T, C, A): position i, slot j -> i + j
+        valid = ~batch["action_is_pad"].unfold(1, c, 1)  # (B, T, C)
+        obs_pad = batch.get(f"{OBS_KEYPOINTS}_is_pad")
+        if obs_pad is not None:  # a history position before the episode's start is a copy: no target
+            valid = valid & ~obs_pad[..., None]
+        err = F.mse_loss(pred, target, reduction="none").mean(-1)
+        loss = (err * valid).sum() / valid.sum().clamp(min=1)
+        return loss, {"l2": loss.item()}
+
+    # ---- deployment -------------------------------------------------------------------------
+    def reset(self) -> None:
+        """New episode: empty history, queue and ensembler; correspondence runs again on the next frame."""
+        self._history: Tensor | None = None  # (B, T, D)
+        self._queue: deque = deque(maxlen=self.config.n_action_steps)
+        self._ensembler = (
+            TemporalEnsembler(self.config.temporal_ensemble_coeff, self.config.chunk_size)
+            if self.config.temporal_ensemble_coeff is not None
+            else None
+        )
+        for tracker in getattr(self, "_trackers", []):
+            tracker.reset()
+
+    def _pipeline_settings(self):
+        from lerobot_p3po.keypoints import PipelineSettings
+
+        return PipelineSettings(**(self.config.pipeline or {})).validate()
+
+    def _annotation(self):
+        from lerobot_p3po.annotation import Annotation
+
+        if self.config.annotation is None:
+            raise P3POError(
+                "this checkpoint carries no annotation (its dataset's meta had none): train on a dataset "
+                "written by `lerobot-p3po propagate`"
+            )
+        return Annotation.from_dict(self.config.annotation)
+
+    def _make_trackers(self, n: int) -> list:
+        ann, settings = self._annotation(), self._pipeline_settings()
+        if self.config.keypoints_source == "landmarks":
+            return [LandmarkOracle(ann, settings) for _ in range(n)]
+        from lerobot_p3po.keypoints import KeypointPipeline
+
+        return [KeypointPipeline(ann, settings) for _ in range(n)]
+
+    @torch.no_grad()
+    def online_keypoints(self, batch: dict[str, Tensor]) -> Tensor:
+        """Correspondence (first frame) / tracking + lifting on the env's camera -> (B, K*3) raw keypoints."""
+        b = batch[OBS_INTRINSICS].shape[0] if OBS_INTRINSICS in batch else batch[OBS_IMAGE].shape[0]
+        trackers = getattr(self, "_trackers", None)
+        if trackers is None or len(trackers) != b:
+            self._trackers = trackers = self._make_trackers(b)
+        settings = trackers[0].settings
+        lifts = settings.depth != "none"
+        if lifts and settings.depth == "dataset" and OBS_DEPTH not in batch:
+            raise P3POError(
+                "the policy lifts keypoints with the camera's depth but the env gives no observation.depth: "
+                "use --env.render_depth=true"
+            )
+        if lifts and OBS_INTRINSICS not in batch:
+            raise P3POError("the policy lifts keypoints to 3D but the env gives no observation.camera_intrinsics")
+        if lifts and settings.frame == "world" and OBS_EXTRINSICS not in batch:
+            raise P3POError("the policy's keypoints are in the world frame but the env gives no camera_extrinsics")
+
+        def arr(key, i, shape=None):
+            if key not in batch:
+                return None
+            a = batch[key][i].detach().cpu().numpy()
+            return a.reshape(shape) if shape else a
+
+        out = []
+        for i, tracker in enumerate(trackers):
+            k, t, depth = arr(OBS_INTRINSICS, i, (3, 3)), arr(OBS_EXTRINSICS, i, (4, 4)), arr(OBS_DEPTH, i)
+            if self.config.keypoints_source == "landmarks":
+                if OBS_LANDMARKS_PX not in batch:
+                    raise P3POError("--policy.keypoints_source=landmarks needs an env with landmarks (--env.type=xarm)")
+                p3 = tracker(arr(OBS_LANDMARKS_PX, i), depth, k, t)
+            else:
+                rgb = (batch[OBS_IMAGE][i].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8)
+                p3 = tracker(rgb.cpu().numpy(), depth, k, t).points_3d
+            out.append(torch.from_numpy(np.asarray(p3, np.float32).reshape(-1)))
+        return torch.stack(out).to(self.kp_mean.device)
+
+    def _observe(self, batch: dict[str, Tensor]) -> None:
+        """Adds this step to the history. `observation.keypoints` (B, K*3) raw, when present, is used as
+        is; otherwise the keypoints are computed online from the camera (or the sim's landmarks)."""
+        kp = batch[OBS_KEYPOINTS] if OBS_KEYPOINTS in batch else self.online_keypoints(batch)
+        x = self.point_features(kp, batch.get(OBS_STATE))  # (B, D)
+        if self._history is None or self._history.shape[0] != x.shape[0]:
+            # The first step is repeated back in time, as the dataset pads histories at an episode start.
+            self._history = x[:, None].repeat(1, self.config.n_obs_steps, 1)
+        else:
+            self._history = torch.cat([self._history[:, 1:], x[:, None]], dim=1)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """Observes this step; returns the chunk (B, chunk, A) predicted at the newest history position."""
+        self.eval()
+        self._observe(batch)
+        return self.model(self._history)[:, -1]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        if self._ensembler is not None:
+            return self._ensembler.update(self.predict_action_chunk(batch))
+        if self._queue:
+            self._observe(batch)  # the history advances on every step, also between model calls
+        else:
+            self._queue.extend(self.predict_action_chunk(batch)[:, : self.config.n_action_steps].transpose(0, 1))
+        return self._queue.popleft()

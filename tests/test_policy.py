@@ -1,0 +1,335 @@
+"""The p3po policy: model properties, deployment, checkpoints, and the real lerobot-train / lerobot-eval."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm, as LeRobot's plugin discovery does)
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors
+
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.errors import P3POError
+from lerobot_p3po.keypoints import PipelineSettings
+from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
+from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy, TemporalEnsembler
+from lerobot_p3po.policies.p3po.processor_p3po import make_p3po_pre_post_processors
+
+K, A = 4, 4
+BIN = Path(sys.executable).parent
+LANDMARKS = ["cube_top_center", "cube_top_corner_pp", "left_fingertip", "right_fingertip"]
+
+
+def small_config(**kw) -> P3POConfig:
+    base = dict(
+        device="cpu",
+        dim_model=32,
+        n_heads=2,
+        n_layers=2,
+        encoder_hidden_dim=32,
+        head_hidden_dim=32,
+        n_obs_steps=4,
+        chunk_size=3,
+        input_features={
+            OBS_KEYPOINTS: PolicyFeature(FeatureType.STATE, (K * 3,)),
+            "observation.state": PolicyFeature(FeatureType.STATE, (4,)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (A,))},
+    )
+    return P3POConfig(**{**base, **kw})
+
+
+def batch_for(cfg: P3POConfig, b: int = 2, seed: int = 0) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    t, n = cfg.n_obs_steps, cfg.n_obs_steps + cfg.chunk_size - 1
+    return {
+        OBS_KEYPOINTS: torch.randn(b, t, K * 3, generator=g),
+        "observation.state": torch.randn(b, t, 4, generator=g),
+        "action": torch.randn(b, n, A, generator=g),
+        "action_is_pad": torch.zeros(b, n, dtype=torch.bool),
+    }
+
+
+# ---- the model ---------------------------------------------------------------------------------
+def test_registered_and_found_by_lerobot():
+    assert get_policy_class("p3po") is P3POPolicy
+    cfg = small_config()
+    assert cfg.type == "p3po"
+    assert cfg.observation_delta_indices == [-3, -2, -1, 0]
+    assert cfg.action_delta_indices == [-3, -2, -1, 0, 1, 2]
+    assert "observation.state" not in P3POPolicy(cfg).config.input_features  # proprioception is off by default
+    with_state = P3POPolicy(small_config(use_state=True))
+    assert with_state.point_features(torch.zeros(2, K * 3), torch.zeros(2, 4)).shape == (2, K * 3 + 4)
+
+
+def test_causal_masking():
+    torch.manual_seed(0)
+    policy = P3POPolicy(small_config()).eval()
+    x = torch.randn(2, 4, K * 3)
+    y = x.clone()
+    y[:, 2] += 5.0  # change a later observation
+    out_x, out_y = policy.model(policy.point_features(x)), policy.model(policy.point_features(y))
+    assert torch.allclose(out_x[:, :2], out_y[:, :2], atol=1e-6)
+    assert not torch.allclose(out_x[:, 2:], out_y[:, 2:])
+    assert out_x.shape == (2, 4, 3, A)  # a chunk at every history position
+
+
+def test_loss_masks_padding_and_predicts_every_position():
+    torch.manual_seed(0)
+    policy = P3POPolicy(small_config()).eval()
+    batch = batch_for(policy.config)
+    batch["action_is_pad"][:, -2:] = True
+    loss, _ = policy.forward(batch)
+    pred = policy.model(policy.point_features(batch[OBS_KEYPOINTS]))
+    # Hand-made targets: position i, chunk slot j is action i + j; padded actions do not count.
+    err, n = 0.0, 0
+    for i in range(4):
+        for j in range(3):
+            if i + j < 4:
+                err += ((pred[:, i, j] - batch["action"][:, i + j]) ** 2).mean(-1).sum()
+                n += 2
+    assert torch.allclose(loss, err / n, atol=1e-6)
+    # Changing a padded action changes nothing; changing a valid one changes the loss.
+    batch["action"][:, -1] += 100.0
+    assert torch.allclose(policy.forward(batch)[0], loss)
+    batch["action"][:, 0] += 1.0
+    assert not torch.allclose(policy.forward(batch)[0], loss)
+    # History positions that are copies from before the episode's start have no targets either.
+    batch["observation.keypoints_is_pad"] = torch.tensor([[True, False, False, False]] * 2)
+    batch["action"][:, 0] += 100.0  # only position 0 reads action 0
+    loss_pad = policy.forward(batch)[0]
+    batch["action"][:, 0] -= 100.0
+    assert torch.allclose(policy.forward(batch)[0], loss_pad)
+
+
+def test_graph_representation_is_translation_invariant():
+    torch.manual_seed(0)
+    policy = P3POPolicy(small_config(representation="graph")).eval()
+    x = torch.randn(2, 4, K * 3)
+    shifted = x + torch.tensor([0.3, -1.0, 2.0]).repeat(K)
+    assert policy.point_features(x).shape[-1] == K * (K - 1) // 2
+    assert torch.allclose(policy.model(policy.point_features(x)), policy.model(policy.point_features(shifted)), atol=1e-5)
+    # points (not graph) do see the translation
+    points = P3POPolicy(small_config()).eval()
+    assert not torch.allclose(points.point_features(x), points.point_features(shifted))
+
+
+def test_temporal_ensembling_hand_computed():
+    ens = TemporalEnsembler(coeff=0.5, chunk_size=3)
+    chunks = [torch.tensor([[[1.0], [2.0], [3.0]]]), torch.tensor([[[10.0], [20.0], [30.0]]]),
+              torch.tensor([[[100.0], [200.0], [300.0]]])]
+    out = [ens.update(c).item() for c in chunks]
+    w0, w1, w2 = 1.0, math.exp(-0.5), math.exp(-1.0)  # oldest prediction weighs most
+    assert out[0] == pytest.approx(1.0)
+    assert out[1] == pytest.approx((2.0 * w0 + 10.0 * w1) / (w0 + w1))
+    assert out[2] == pytest.approx((3.0 * w0 + 20.0 * w1 + 100.0 * w2) / (w0 + w1 + w2))
+
+
+def test_select_action_ensembles_and_chunks():
+    torch.manual_seed(0)
+    cfg = small_config(temporal_ensemble_coeff=0.01)
+    policy = P3POPolicy(cfg).eval()
+    frames = [torch.randn(1, K * 3) for _ in range(5)]
+    chunks, actions = [], []
+    for f in frames:  # the policy's own history == a window of the dataset, first frame repeated
+        actions.append(policy.select_action({OBS_KEYPOINTS: f}))
+    policy.reset()
+    hist = [frames[0]] * 3
+    ens = TemporalEnsembler(0.01, 3)
+    for i, f in enumerate(frames):
+        hist = (hist + [f])[-4:]
+        chunk = policy.model(policy.point_features(torch.stack(hist, 1)))[:, -1]
+        chunks.append(chunk)
+        assert torch.allclose(ens.update(chunk), actions[i], atol=1e-6)
+    # Executing whole chunks instead: 3 actions per model call, in order.
+    cfg2 = small_config(temporal_ensemble_coeff=None, n_action_steps=3)
+    policy2 = P3POPolicy(cfg2).eval()
+    policy2.load_state_dict(policy.state_dict())
+    out = [policy2.select_action({OBS_KEYPOINTS: f}) for f in frames[:4]]
+    assert torch.allclose(torch.cat(out[:3]), chunks[0][0], atol=1e-6)
+    assert torch.allclose(out[3], chunks[3][:, 0], atol=1e-6)  # re-planned with the advanced history
+
+
+def test_config_errors():
+    with pytest.raises(P3POError, match="representation"):
+        small_config(representation="mesh")
+    with pytest.raises(P3POError, match="keypoints_source"):
+        small_config(keypoints_source="magic")
+    with pytest.raises(P3POError, match="n_action_steps"):
+        small_config(temporal_ensemble_coeff=None, n_action_steps=5)
+    with pytest.raises(P3POError, match="n_action_steps=1"):
+        small_config(n_action_steps=2)
+    cfg = small_config()
+    with pytest.raises(P3POError, match="lerobot-p3po propagate"):
+        cfg.set_dataset_feature_metadata({"observation.state": {"dtype": "float32", "shape": [4]}})
+    with pytest.raises(P3POError, match="4 keypoints but the dataset has 5"):
+        cfg.set_dataset_feature_metadata({OBS_KEYPOINTS: {"dtype": "float32", "shape": [15]}})
+    policy = P3POPolicy(cfg)
+    with pytest.raises(P3POError, match="trained on 4 keypoints"):
+        policy.select_action({OBS_KEYPOINTS: torch.zeros(1, 15)})
+
+
+def test_missing_depth_is_a_clear_error():
+    ann = Annotation(points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]], labels=list("abcd"),
+                     image_size=[64, 64], landmarks=LANDMARKS)
+    cfg = small_config(keypoints_source="landmarks", annotation=ann.to_dict(),
+                       pipeline=dataclasses.asdict(PipelineSettings()))
+    policy = P3POPolicy(cfg)
+    obs = {"observation.image": torch.zeros(1, 3, 64, 64), "observation.camera_intrinsics": torch.eye(3).reshape(1, 9),
+           "observation.landmarks_px": torch.zeros(1, 16)}
+    with pytest.raises(P3POError, match="--env.render_depth=true"):
+        policy.select_action(obs)
+
+
+def test_save_load_round_trip(tmp_path):
+    torch.manual_seed(0)
+    ann = Annotation(points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]], labels=list("abcd"), image_size=[64, 64],
+                     image=np.full((64, 64, 3), 7, np.uint8))
+    cfg = small_config(annotation=ann.to_dict(with_image=True),
+                       pipeline=dataclasses.asdict(PipelineSettings(options={"classical": {"window": 3}})))
+    stats = {OBS_KEYPOINTS: {"mean": np.arange(K * 3, dtype=np.float32), "std": np.full(K * 3, 2.0, np.float32)}}
+    policy = P3POPolicy(cfg, dataset_stats=stats).eval()
+    policy.save_pretrained(tmp_path)
+    loaded = P3POPolicy.from_pretrained(tmp_path).eval()
+    assert loaded.config.annotation == cfg.annotation and loaded.config.pipeline == cfg.pipeline
+    assert Annotation.from_dict(loaded.config.annotation).image.mean() == 7
+    assert torch.equal(loaded.kp_mean, torch.arange(K * 3, dtype=torch.float32))
+    for f in [torch.randn(1, K * 3) for _ in range(4)]:
+        assert torch.equal(policy.select_action({OBS_KEYPOINTS: f}), loaded.select_action({OBS_KEYPOINTS: f}))
+
+
+# ---- the real entry points on a tiny dataset ------------------------------------------------------
+def landmark_annotation() -> Annotation:
+    from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
+
+    env = XarmLiftEnv(observation_height=224, observation_width=224)
+    try:
+        obs, _ = env.reset(seed=0)
+    finally:
+        env.close()
+    px = obs["landmarks_px"].reshape(-1, 2)[[LANDMARK_NAMES.index(n) for n in LANDMARKS]]
+    return Annotation(points=px.tolist(), labels=LANDMARKS, image_size=[224, 224], landmarks=LANDMARKS,
+                      image=obs["pixels"]).validate()
+
+
+def make_keypoint_dataset(root: Path, annotation: Annotation, episodes: int = 3, length: int = 12) -> LeRobotDataset:
+    labels = annotation.labels
+    info = {"p3po_annotation": annotation.to_dict(with_image=True),
+            "p3po_pipeline": dataclasses.asdict(PipelineSettings())}
+    features = {
+        OBS_KEYPOINTS: {"dtype": "float32", "shape": (K * 3,), "info": info,
+                        "names": [f"{lb}.{c}" for lb in labels for c in "xyz"]},
+        "observation.keypoints_2d": {"dtype": "float32", "shape": (K * 2,), "names": None},
+        "observation.keypoints_visible": {"dtype": "float32", "shape": (K,), "names": None},
+        "observation.state": {"dtype": "float32", "shape": (4,), "names": None},
+        "action": {"dtype": "float32", "shape": (A,), "names": None},
+    }
+    ds = LeRobotDataset.create("local/xarm_lift_kp", fps=15, features=features, root=root, use_videos=False)
+    rng = np.random.default_rng(0)
+    for _ in range(episodes):
+        start = rng.normal(0.5, 0.1, K * 3).astype(np.float32)
+        for t in range(length):
+            ds.add_frame({
+                OBS_KEYPOINTS: start + 0.01 * t,
+                "observation.keypoints_2d": rng.uniform(0, 224, K * 2).astype(np.float32),
+                "observation.keypoints_visible": np.ones(K, np.float32),
+                "observation.state": rng.normal(size=4).astype(np.float32),
+                "action": np.tanh(start[:A] + 0.1 * t).astype(np.float32),
+                "task": "Lift the cube.",
+            })
+        ds.save_episode()
+    ds.finalize()
+    return ds
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A real lerobot-train run of p3po (20 steps) on a tiny on-disk keypoint dataset."""
+    tmp = tmp_path_factory.mktemp("p3po")
+    ann = landmark_annotation()
+    make_keypoint_dataset(tmp / "data", ann)
+    out = tmp / "out"
+    cmd = [str(BIN / "lerobot-train"), "--policy.type=p3po", "--dataset.repo_id=local/xarm_lift_kp",
+           f"--dataset.root={tmp / 'data'}", "--policy.device=cpu", "--policy.push_to_hub=false",
+           "--wandb.enable=false", "--steps=20", "--batch_size=8", "--num_workers=0", "--save_freq=20",
+           "--log_freq=10", "--policy.dim_model=64", f"--output_dir={out}"]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return tmp, out / "checkpoints" / "last" / "pretrained_model", ann
+
+
+@pytest.mark.slow
+def test_lerobot_train_checkpoint_reloads(trained):
+    tmp, ckpt, ann = trained
+    cfg = json.loads((ckpt / "config.json").read_text())
+    assert cfg["type"] == "p3po" and set(cfg["input_features"]) == {OBS_KEYPOINTS}
+    assert cfg["annotation"]["landmarks"] == LANDMARKS and "image_png_base64" in cfg["annotation"]
+    assert cfg["pipeline"] == dataclasses.asdict(PipelineSettings())
+    policy = P3POPolicy.from_pretrained(ckpt).eval()
+    ds = LeRobotDataset("local/xarm_lift_kp", root=tmp / "data")
+    mean = torch.as_tensor(ds.meta.stats[OBS_KEYPOINTS]["mean"], dtype=torch.float32)
+    assert torch.allclose(policy.kp_mean, mean)  # the model normalises keypoints with the data's stats
+
+    # Train/eval consistency: a dataset window through the preprocessor + model equals the same frames
+    # fed one by one at deployment (keypoints arrive raw in both, the model normalises them).
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    ds = LeRobotDataset("local/xarm_lift_kp", root=tmp / "data",
+                        delta_timestamps={OBS_KEYPOINTS: [i / 15 for i in policy.config.observation_delta_indices]})
+    item = ds[12 + 9]  # episode 1, frame 9: a full history inside the episode
+    batch = pre({k: v[None] if isinstance(v, torch.Tensor) else v for k, v in item.items()})
+    assert torch.equal(batch[OBS_KEYPOINTS][0], item[OBS_KEYPOINTS])  # not normalised by the processor
+    want = policy.model(policy.point_features(batch[OBS_KEYPOINTS]))[:, -1]
+    policy.reset()
+    for t in range(10):
+        got = policy.predict_action_chunk({OBS_KEYPOINTS: ds.hf_dataset[12 + t][OBS_KEYPOINTS][None]})
+    assert torch.allclose(got, want, atol=1e-5)
+    action = post(policy.select_action({OBS_KEYPOINTS: item[OBS_KEYPOINTS][-1:]}))
+    assert action.shape == (1, A)
+
+
+@pytest.mark.slow
+def test_finetune_on_other_k_is_refused(trained, tmp_path):
+    _, ckpt, _ = trained
+    cfg = P3POConfig.from_pretrained(ckpt)
+    with pytest.raises(P3POError, match="keypoints but the dataset has 5"):
+        cfg.set_dataset_feature_metadata({OBS_KEYPOINTS: {"dtype": "float32", "shape": [15]}})
+
+
+@pytest.mark.slow
+def test_lerobot_eval_with_landmarks(trained):
+    tmp, ckpt, _ = trained
+    cmd = [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=xarm", "--eval.n_episodes=1",
+           "--eval.batch_size=1", "--policy.device=cpu", "--policy.keypoints_source=landmarks",
+           "--env.episode_length=30", f"--output_dir={tmp / 'eval'}"]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170)
+    assert r.returncode == 0, r.stderr[-3000:]
+    info = json.loads((tmp / "eval" / "eval_info.json").read_text())
+    assert len(info["per_episode"]) == 1
+
+
+def test_make_policy_keeps_only_keypoints(tmp_path):
+    """make_policy + the processor factory on a dataset's metadata, as lerobot-train calls them."""
+    ann = Annotation(points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]], labels=list("abcd"), image_size=[64, 64],
+                     image=np.zeros((64, 64, 3), np.uint8))
+    ds = make_keypoint_dataset(tmp_path / "d", ann, episodes=2, length=4)
+    cfg = P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1)
+    policy = make_policy(cfg, ds_meta=ds.meta)
+    assert set(policy.config.input_features) == {OBS_KEYPOINTS}
+    assert policy.config.annotation["labels"] == list("abcd")
+    assert policy.config.pipeline == dataclasses.asdict(PipelineSettings())
+    pre, _ = make_p3po_pre_post_processors(policy.config, dataset_stats=ds.meta.stats)
+    out = pre({OBS_KEYPOINTS: torch.ones(1, 12), "observation.state": torch.ones(1, 4)})
+    assert torch.equal(out[OBS_KEYPOINTS], torch.ones(1, 12))
