@@ -1,0 +1,152 @@
+"""The xArm lift sim: determinism, calibration, landmarks, variants, the expert, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lerobot_p3po import geometry
+from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.env.expert import run_expert_episode
+from lerobot_p3po.env.scene import TABLE_TOP_Z, SceneError
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = XarmLiftEnv()
+    yield e
+    e.close()
+
+
+def _bilinear(img: np.ndarray, u: float, v: float) -> float:
+    u0, v0 = int(np.floor(u)), int(np.floor(v))
+    a, b = u - u0, v - v0
+    p = img[v0 : v0 + 2, u0 : u0 + 2]
+    return float(p[0, 0] * (1 - a) * (1 - b) + p[0, 1] * a * (1 - b) + p[1, 0] * (1 - a) * b + p[1, 1] * a * b)
+
+
+def test_reset_and_step_are_deterministic(env):
+    act = np.array([0.3, -0.2, 0.1, 1.0], np.float32)
+    runs = []
+    for _ in range(2):
+        obs, _ = env.reset(seed=7)
+        for _ in range(5):
+            obs, *_ = env.step(act)
+        runs.append(obs)
+    for key in runs[0]:
+        np.testing.assert_array_equal(runs[0][key], runs[1][key], err_msg=key)
+    other, _ = env.reset(seed=8)
+    assert not np.array_equal(other["landmarks_px"], runs[0]["landmarks_px"])
+
+
+def test_landmark_depth_matches_rendered_depth(env):
+    """A visible landmark on the cube's top face lies on the rendered surface.
+
+    Tolerance 3 mm: bilinear depth at the exact sub-pixel projection of a point on a planar face
+    is exact up to the depth buffer's precision and the interpolation across one pixel of a
+    plane seen at an angle (< 1 mm here); 3 mm leaves room and is still far below any occluder."""
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        cam = env.landmarks_camera()
+        px = obs["landmarks_px"].reshape(-1, 2)
+        i = LANDMARK_NAMES.index("cube_top_center")
+        assert obs["landmarks_visible"][i] == 1.0
+        d = _bilinear(obs["depth"][..., 0], *px[i])
+        assert abs(d - cam[i, 2]) < 0.003, (seed, d, cam[i, 2])
+
+
+def test_intrinsics_and_extrinsics_match_rendered_geometry(env):
+    """Back-projecting the rendered depth of table pixels with K and world_from_camera lands on
+    the table's top plane, and projecting the cube's centre lands on the cube's pixels."""
+    obs, _ = env.reset(seed=0)
+    k = obs["camera_intrinsics"].reshape(3, 3).astype(np.float64)
+    t = obs["camera_extrinsics"].reshape(4, 4).astype(np.float64)
+    depth = obs["depth"][..., 0]
+    h, w = depth.shape
+    vs, us = np.mgrid[165:200:3, 30:130:3]  # a patch of the table top in front of the cube
+    pix = np.stack([us.ravel(), vs.ravel()], 1).astype(np.float64)
+    world = geometry.camera_to_world(geometry.unproject(pix, depth[vs.ravel(), us.ravel()], k), t)
+    on_table = np.abs(world[:, 2] - TABLE_TOP_Z) < 0.005
+    assert on_table.mean() > 0.9, on_table.mean()
+    centre_px = geometry.project(geometry.world_to_camera(env.cube_pos[None], t), k)[0]
+    u, v = np.round(centre_px).astype(int)
+    cube_colour = np.array(env.opts.cube_rgba[:3]) * 255
+    # Flat shading scales the colour; compare chromaticity of the pixel with the material's.
+    pixel = obs["pixels"][v, u].astype(float)
+    assert np.allclose(pixel / pixel.sum(), cube_colour / cube_colour.sum(), atol=0.06)
+
+
+def test_variant_flags_change_the_render():
+    base = XarmLiftEnv(render_depth=False)
+    ref, _ = base.reset(seed=3)
+    base.close()
+    i = LANDMARK_NAMES.index("cube_top_center")
+    u, v = np.round(ref["landmarks_px"].reshape(-1, 2)[i]).astype(int)
+
+    purple = XarmLiftEnv(render_depth=False, cube_rgba=[0.6, 0.2, 0.7, 1.0])
+    obs, _ = purple.reset(seed=3)
+    purple.close()
+    np.testing.assert_allclose(obs["landmarks_px"], ref["landmarks_px"], atol=1e-3)  # same scene...
+    assert np.abs(obs["pixels"][v, u].astype(int) - ref["pixels"][v, u].astype(int)).sum() > 60  # ...new colour
+
+    small = XarmLiftEnv(render_depth=False, cube_half_size=0.02)
+    obs, _ = small.reset(seed=3)
+    small.close()
+    spread = lambda o: np.ptp(o["landmarks_px"].reshape(-1, 2)[1:5], axis=0).max()  # noqa: E731
+    assert spread(obs) < 0.75 * spread(ref)
+
+    clutter = XarmLiftEnv(render_depth=False, num_distractors=2)
+    obs, _ = clutter.reset(seed=3)
+    d0 = clutter.data.geom_xpos[clutter.model.geom("distractor0_geom").id]
+    d1 = clutter.data.geom_xpos[clutter.model.geom("distractor1_geom").id]
+    clutter.close()
+    assert (obs["pixels"] != ref["pixels"]).any(axis=-1).sum() > 200
+    for d in (d0, d1):  # on the table, apart from the cube
+        assert abs(d[2] - TABLE_TOP_Z - clutter.opts.distractor_half_size) < 0.005
+        assert np.linalg.norm(d[:2] - clutter.cube_pos[:2]) > 0.06
+
+    wide = XarmLiftEnv(render_depth=False, cube_xy_range=0.10)
+    spawn = []
+    for s in range(12):
+        wide.reset(seed=s)
+        spawn.append(wide.cube_pos[:2])
+    wide.close()
+    assert np.ptp(np.array(spawn), axis=0).max() > 0.1  # beyond the default +-5 cm square
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scripted_expert_succeeds(seed):
+    env = XarmLiftEnv(render_depth=False)
+    ok, steps = run_expert_episode(env, seed, max_steps=250)
+    env.close()
+    assert ok and steps < 250
+
+
+def test_success_requires_lifting(env):
+    env.reset(seed=0)
+    for _ in range(10):
+        _, _, terminated, _, info = env.step(np.zeros(4, np.float32))
+    assert not terminated and not info["is_success"]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"cube_half_size": 0.2}, "impossible"),
+        ({"cube_rgba": [1.0, 0.0]}, "4 numbers"),
+        ({"num_distractors": 7}, "distractor_rgba"),
+        ({"cube_xy_range": 0.5}, "reach"),
+        ({"observation_height": 8}, "impossible"),
+    ],
+)
+def test_bad_variants_are_refused(kwargs, match):
+    with pytest.raises(SceneError, match=match):
+        XarmLiftEnv(**kwargs)
+
+
+def test_too_many_distractors_to_place():
+    rgba = [[0.9, 0.04 * i, 0.1, 1.0] for i in range(20)]  # 20 cubes cannot lie apart within reach
+    env = XarmLiftEnv(render_depth=False, num_distractors=20, distractor_rgba=rgba)
+    with pytest.raises(SceneError, match="use fewer"):
+        env.reset(seed=0)
+    env.close()

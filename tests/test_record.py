@@ -1,0 +1,99 @@
+"""`lerobot-p3po record` writes a real LeRobotDataset v3; `lerobot-eval --env.type=xarm` runs it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_p3po.env import LANDMARK_NAMES
+
+BIN = Path(sys.executable).parent
+ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def run(cmd: list[str], cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, cwd=cwd, env=ENV, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("rec") / "xarm_lift"
+    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", "--dataset.repo_id=local/xarm_lift",
+             f"--dataset.root={root}", "--num_episodes=2", "--seed=0"], cwd=root.parent)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"-> {root}" in r.stdout
+    return root
+
+
+def test_recorded_dataset_reloads_offline_with_documented_features(recorded):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("local/xarm_lift", root=recorded)
+    assert ds.num_episodes == 2 and ds.fps == 15
+    feats = ds.meta.features
+    for key in ("observation.image", "observation.depth", "observation.state", "action",
+                "observation.landmarks_px", "observation.landmarks_visible"):
+        assert key in feats, key
+    assert feats["observation.depth"]["info"]["is_depth_map"] is True
+    k = np.array(feats["observation.image"]["info"]["camera_intrinsics"])
+    assert k.shape == (3, 3) and k[0, 0] == pytest.approx(112 / np.tan(np.deg2rad(25)), rel=1e-4)
+    assert np.array(feats["observation.image"]["info"]["camera_extrinsics"]).shape == (4, 4)
+    assert feats["observation.landmarks_px"]["names"][:2] == [f"{LANDMARK_NAMES[0]}.u", f"{LANDMARK_NAMES[0]}.v"]
+    item = ds[10]
+    assert item["observation.image"].shape == (3, 224, 224)
+    depth_m = item["observation.depth"].numpy() / 1000.0  # LeRobot decodes depth maps in mm
+    assert 0.5 < np.median(depth_m) < 4.0
+    assert item["task"] == "Lift the cube."
+    meta = json.loads((recorded / "meta/p3po_record.json").read_text())
+    assert meta["episode_seeds"] == [0, 1] and meta["env"]["type"] == "xarm"
+    # The last frame of each recorded episode is the expert's final lift.
+    last = ds[ds.meta.episodes["dataset_to_index"][0] - 1]
+    assert last["observation.state"][3] > 0.3  # gripper closed on the cube
+
+
+def test_record_refuses_to_overwrite(recorded):
+    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", "--dataset.repo_id=local/xarm_lift",
+             f"--dataset.root={recorded}", "--num_episodes=1"], cwd=recorded.parent)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        f"error: {recorded} already exists: choose another --dataset.root or pass --dataset.overwrite=true"
+    ]
+
+
+def test_record_bad_variant_is_one_line(tmp_path):
+    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", f"--dataset.root={tmp_path / 'x'}",
+             "--env.cube_half_size=0.5", "--num_episodes=1"], cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "cube_half_size" in r.stderr and not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_lerobot_train_and_eval_run_on_the_xarm_env(tmp_path):
+    """A small ACT trained two steps with the real lerobot-train, then the real lerobot-eval
+    --env.type=xarm runs one (short) episode in our sim."""
+    root = tmp_path / "rgb"
+    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", "--env.render_depth=false",
+             "--dataset.repo_id=local/rgb", f"--dataset.root={root}", "--num_episodes=1"], cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = tmp_path / "act"
+    r = run([str(BIN / "lerobot-train"), "--policy.type=act", "--dataset.repo_id=local/rgb",
+             f"--dataset.root={root}", "--policy.device=cpu", "--policy.push_to_hub=false",
+             "--wandb.enable=false", "--policy.pretrained_backbone_weights=null", "--policy.dim_model=32",
+             "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1", "--policy.dim_feedforward=64",
+             "--policy.use_vae=false", "--policy.chunk_size=5", "--policy.n_action_steps=5",
+             "--steps=2", "--batch_size=2", "--num_workers=0", "--env_eval_freq=0", "--save_freq=2",
+             f"--output_dir={out}"], cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    r = run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=xarm", "--env.episode_length=12",
+             "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
+             f"--output_dir={tmp_path / 'eval'}"], cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
