@@ -1,0 +1,185 @@
+"""End to end: `lerobot-p3po annotate` serves its page and a real headless Chromium clicks on it.
+
+Needs Debian's chromium at /usr/bin/chromium (CI installs it) and the `playwright` package; the
+browser is never downloaded. Screenshots land in the test's tmp folder (path printed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+BIN = Path(sys.executable).parent
+REPO, W, H = "local/annotate_browser", 224, 224
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.is_file(), reason=f"{CHROMIUM} is absent: apt-get install chromium")
+
+
+def picture() -> np.ndarray:
+    img = np.full((H, W, 3), 40, np.uint8)
+    img[..., 1] = np.arange(W, dtype=np.uint8)[None, :] // 2
+    cv2.rectangle(img, (90, 50), (130, 90), (230, 60, 60), -1)  # a "cube"
+    cv2.circle(img, (180, 190), 14, (60, 200, 230), -1)
+    return img
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("browser") / "ds"
+    feats = {"observation.image": {"dtype": "image", "shape": (H, W, 3), "names": ["height", "width", "channels"]}}
+    ds = LeRobotDataset.create(REPO, fps=10, features=feats, root=root, use_videos=False)
+    for f in range(2):
+        ds.add_frame({"observation.image": picture() if f == 1 else np.zeros((H, W, 3), np.uint8), "task": "t"})
+    ds.save_episode()
+    ds.finalize()
+    return root
+
+
+class Command:
+    """The real command in a subprocess; its stdout lines arrive on a queue."""
+
+    def __init__(self, args: list[str]):
+        env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+        self.proc = subprocess.Popen([str(BIN / "lerobot-p3po"), "annotate", *args], env=env, text=True,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.out: list[str] = []
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self):
+        for line in self.proc.stdout:
+            self.lines.put(line)
+
+    def wait_for(self, pattern: str, timeout: float = 120) -> re.Match:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                line = self.lines.get(timeout=0.2)
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            self.out.append(line)
+            if m := re.search(pattern, line):
+                return m
+        raise AssertionError(f"no {pattern!r} in output {self.out}; stderr: {self.stderr()[-2000:]}")
+
+    def stderr(self) -> str:
+        if self.proc.poll() is None:
+            return ""
+        return self.proc.stderr.read()
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+
+def test_click_drag_delete_label_undo_save(dataset, tmp_path):
+    sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (no browser download needed)")
+    out = tmp_path / "ann.json"
+    cmd = Command([f"--dataset.repo_id={REPO}", f"--dataset.root={dataset}", "--frame=1", f"--output={out}",
+                   "--open_browser=false", "--timeout_s=300"])
+    try:
+        url = cmd.wait_for(r"open (http://127\.0\.0\.1:\d+/)").group(1)
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(url)
+            page.wait_for_function("document.getElementById('frame').naturalWidth > 0 && "
+                                   "document.getElementById('overlay').getAttribute('viewBox')")
+            page.wait_for_function("document.getElementById('frame').getBoundingClientRect().width > 224")
+            box = page.locator("#frame").bounding_box()
+            scale = box["width"] / W
+            assert scale >= 2 and scale == int(scale), scale  # scaled up by a whole factor: crisp pixels
+
+            def at(x: float, y: float) -> tuple[float, float]:  # screen position of image pixel (x, y)
+                return box["x"] + (x + 0.5) * scale, box["y"] + (y + 0.5) * scale
+
+            def count() -> int:
+                return int(page.locator("#count").inner_text())
+
+            def rows() -> list[tuple[str, list[float]]]:
+                result = []
+                for row in page.locator("#points li").all():
+                    xy = [float(v) for v in row.locator(".xy").inner_text().split(",")]
+                    result.append((row.locator("input").input_value(), xy))
+                return result
+
+            a, b, c, d, e = (40, 30), (100.25, 60.75), (180, 190), (20, 200), (200, 20)
+            b2, f = (120.5, 95.5), (60, 150)
+            # five clicks, each waited until its point is listed
+            t0 = time.perf_counter()
+            for i, p in enumerate((a, b, c, d, e)):
+                page.mouse.click(*at(*p))
+                page.wait_for_function(f"document.getElementById('count').textContent === '{i + 1}'")
+            five_clicks_s = time.perf_counter() - t0
+            assert five_clicks_s < 5.0
+            assert [lab for lab, _ in rows()] == ["p0", "p1", "p2", "p3", "p4"]
+
+            page.mouse.move(*at(*b))  # drag b to b2
+            page.mouse.down()
+            page.mouse.move(*at(*b2), steps=8)
+            page.mouse.up()
+            page.mouse.click(*at(*d))  # select d, Delete key removes it
+            page.keyboard.press("Delete")
+            assert count() == 4
+            page.mouse.click(*at(*e))  # select e, the button removes it
+            page.click("#delete")
+            assert count() == 3
+            page.click("#undo")  # e comes back
+            assert count() == 4
+            page.locator("#points li").nth(0).locator("input").fill("handle")
+            page.locator("#points li").nth(3).locator("input").fill("p1")  # a duplicate: Save refuses
+            page.click("#save")
+            page.wait_for_function("document.getElementById('status').classList.contains('error')")
+            assert "labels must be unique" in page.locator("#status").inner_text()
+            assert not out.exists() and cmd.proc.poll() is None
+            page.locator("#points li").nth(3).locator("input").fill("tip")
+            page.mouse.click(*at(*f))  # a mistaken click; Ctrl+Z takes it back
+            assert count() == 5
+            page.keyboard.press("Control+z")
+            assert count() == 4
+
+            expected = [("handle", a), ("p1", b2), ("p2", c), ("tip", e)]
+            for (lab, xy), (want_lab, want_xy) in zip(rows(), expected, strict=True):
+                assert lab == want_lab and np.allclose(xy, want_xy, atol=0.01), (lab, xy)
+            page.mouse.move(*at(150, 120))
+            page.screenshot(path=str(tmp_path / "annotate_before_save.png"))
+            page.click("#save")
+            page.wait_for_function("document.getElementById('status').classList.contains('ok')")
+            assert "saved 4 points" in page.locator("#status").inner_text()
+            page.screenshot(path=str(tmp_path / "annotate_saved.png"))
+            browser.close()
+        assert not errors, errors
+        cmd.wait_for(r"wrote .*ann\.json", timeout=30)
+        assert cmd.proc.wait(timeout=30) == 0  # saving ends the command
+    finally:
+        cmd.kill()
+
+    saved = json.loads(out.read_text())
+    assert saved["labels"] == [lab for lab, _ in expected]
+    np.testing.assert_allclose(saved["points"], [p for _, p in expected], atol=0.5)
+    assert (saved["source_repo_id"], saved["episode"], saved["frame"]) == (REPO, 0, 1)
+    assert saved["image_size"] == [H, W]
+    png = cv2.cvtColor(cv2.imread(str(out.with_suffix(".png"))), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(png, picture())
+    print(f"five clicks listed in {five_clicks_s:.2f} s; screenshots in {tmp_path}")
