@@ -1,0 +1,145 @@
+"""Success table (paper Tables I-III in the xArm sim): every method x condition through lerobot-eval.
+
+    .venv/bin/python benchmarks/success_table.py --methods p3po=CKPT act=CKPT ... \
+        [--conditions in_domain,new_colour_a,...] [--n_episodes 30] [--out benchmarks/out/success]
+
+Each cell runs the real `lerobot-eval` on fixed seeds (1000, 1001, ... : disjoint from the
+training seeds 0..~40) and is cached in <out>/cells/<method>__<condition>/eval_info.json, so an
+interrupted run resumes. At the end it writes <out>/success.json, <out>/success.md (k/n) and
+<out>/success.png.
+
+A method spec is NAME=CHECKPOINT[::extra lerobot-eval flags separated by spaces], e.g.
+`p3po_oracle=CKPT::--policy.keypoints_source=landmarks`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+EVAL_SEED = 1000
+# The training distribution is the scene's default (teal cube of half size 3.5 cm, +-5 cm spawn).
+CONDITIONS: dict[str, list[str]] = {
+    "in_domain": [],
+    "spatial_x2": ["--env.cube_xy_range=0.10"],
+    "new_colour_orange": ["--env.cube_rgba=[0.9,0.5,0.1,1]"],
+    "new_colour_purple": ["--env.cube_rgba=[0.55,0.25,0.8,1]"],
+    "new_size_small": ["--env.cube_half_size=0.025"],
+    "distractors_2": ["--env.num_distractors=2"],
+    "distractors_4": ["--env.num_distractors=4"],
+}
+ROWS = {  # how the paper groups them
+    "in_domain": "in-domain",
+    "spatial_x2": "spatial (spawn range x2)",
+    "new_colour_orange": "new object: orange cube",
+    "new_colour_purple": "new object: purple cube",
+    "new_size_small": "new object: small cube (2.5 cm)",
+    "distractors_2": "2 distractors",
+    "distractors_4": "4 distractors",
+}
+
+
+def run_cell(name: str, ckpt: str, extra: list[str], cond: str, n: int, out: Path) -> dict:
+    cell = out / "cells" / f"{name}__{cond}"
+    info_path = cell / "eval_info.json"
+    if info_path.exists():
+        return json.loads(info_path.read_text())
+    cmd = [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=xarm", *CONDITIONS[cond], *extra,
+           f"--eval.n_episodes={n}", "--eval.batch_size=1", "--policy.device=cpu", f"--seed={EVAL_SEED}",
+           f"--output_dir={cell}"]
+    print(f"[success] {name} / {cond}: {' '.join(cmd)}", flush=True)
+    t = time.time()
+    log = cell.with_suffix(".log")
+    cell.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("w") as f:
+        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+    if r.returncode != 0:
+        raise SystemExit(f"[success] {name} / {cond} failed: see {log}")
+    info = json.loads(info_path.read_text())
+    o = info["overall"]
+    print(f"[success] {name} / {cond}: {o['pc_success']:.1f}% of {o['n_episodes']} in {time.time() - t:.0f} s",
+          flush=True)
+    return info
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--methods", nargs="+", required=True)
+    p.add_argument("--conditions", default=",".join(CONDITIONS))
+    p.add_argument("--n_episodes", type=int, default=30)
+    p.add_argument("--out", default="benchmarks/out/success")
+    a = p.parse_args()
+    out = Path(a.out)
+    conds = a.conditions.split(",")
+    unknown = set(conds) - set(CONDITIONS)
+    if unknown:
+        raise SystemExit(f"unknown conditions {sorted(unknown)}: use {', '.join(CONDITIONS)}")
+    table: dict[str, dict[str, list[int]]] = {}
+    for spec in a.methods:
+        name, rest = spec.split("=", 1)
+        ckpt, _, extra = rest.partition("::")
+        table[name] = {}
+        for cond in conds:
+            o = run_cell(name, ckpt, extra.split(), cond, a.n_episodes, out)["overall"]
+            n = int(o["n_episodes"])
+            table[name][cond] = [round(o["pc_success"] * n / 100), n]
+    # Merge with cells of earlier invocations so one table holds every method run so far.
+    res_path = out / "success.json"
+    merged = json.loads(res_path.read_text()) if res_path.exists() else {}
+    for m, cells in table.items():
+        merged.setdefault(m, {}).update(cells)
+    res_path.write_text(json.dumps(merged, indent=2) + "\n")
+    write_markdown(merged, out / "success.md")
+    plot(merged, out / "success.png")
+    print((out / "success.md").read_text())
+
+
+def write_markdown(table: dict, path: Path) -> None:
+    methods = list(table)
+    lines = ["| condition | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for cond, label in ROWS.items():
+        if not any(cond in table[m] for m in methods):
+            continue
+        cells = []
+        for m in methods:
+            if cond in table[m]:
+                k, n = table[m][cond]
+                cells.append(f"{k}/{n} ({100 * k / n:.0f}%)")
+            else:
+                cells.append("-")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def plot(table: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    conds = [c for c in ROWS if any(c in table[m] for m in table)]
+    methods = list(table)
+    x = np.arange(len(conds))
+    w = 0.8 / max(len(methods), 1)
+    fig, ax = plt.subplots(figsize=(1.6 * len(conds) + 2, 4))
+    for i, m in enumerate(methods):
+        vals = [100 * table[m][c][0] / table[m][c][1] if c in table[m] else np.nan for c in conds]
+        ax.bar(x + (i - (len(methods) - 1) / 2) * w, vals, w, label=m)
+    ax.set_xticks(x, [ROWS[c] for c in conds], rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8)
+    ax.set_title("xArm lift: success over evaluation episodes (fixed seeds)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()
