@@ -272,6 +272,7 @@ class AnnotationServer:
         assert ok
         self.png = png.tobytes()
         self.saved: Annotation | None = None
+        self.lock = threading.Lock()  # one save at a time
         self.httpd = ThreadingHTTPServer((host, port), self._handler())
         self.httpd.daemon_threads = True
 
@@ -325,7 +326,7 @@ class AnnotationServer:
             def _json(self, status: int, obj: dict) -> None:
                 self._send(status, json.dumps(obj).encode(), "application/json")
 
-            def do_GET(self):  # noqa: N802 (http.server's naming)
+            def do_GET(self):
                 name = self.path.split("?", 1)[0].lstrip("/") or "annotate.html"
                 if name == "frame.png":
                     self._send(HTTPStatus.OK, server.png, "image/png")
@@ -338,22 +339,23 @@ class AnnotationServer:
                 else:
                     self._send(HTTPStatus.NOT_FOUND, b"not found", "text/plain")
 
-            def do_POST(self):  # noqa: N802
+            def do_POST(self):
                 if self.path != "/api/save":
                     return self._send(HTTPStatus.NOT_FOUND, b"not found", "text/plain")
-                if server.saved is not None:
-                    return self._json(HTTPStatus.CONFLICT, {"error": "already saved: the command has finished"})
                 try:
                     n = int(self.headers.get("Content-Length", "0"))
                     body = json.loads(self.rfile.read(n) or b"{}")
-                    if not isinstance(body, dict):
-                        raise ValueError
                 except ValueError:
+                    body = None
+                if not isinstance(body, dict):
                     return self._json(HTTPStatus.BAD_REQUEST, {"error": "the page sent bad JSON: reload it"})
-                try:
-                    ann = server.save(body)
-                except P3POError as e:
-                    return self._json(HTTPStatus.BAD_REQUEST, {"error": str(e)})
+                with server.lock:
+                    if server.saved is not None:
+                        return self._json(HTTPStatus.CONFLICT, {"error": "already saved: the command has finished"})
+                    try:
+                        ann = server.save(body)
+                    except P3POError as e:
+                        return self._json(HTTPStatus.BAD_REQUEST, {"error": str(e)})
                 self._json(HTTPStatus.OK, {"ok": True, "path": str(server.output), "num_points": ann.num_points})
                 # answer first, then stop serve_forever (which runs in another thread)
                 threading.Thread(target=server.httpd.shutdown, daemon=True).start()

@@ -141,8 +141,8 @@ def test_from_landmarks_is_a_perfect_click(image_ds, tmp_path):
     (["--episode=-1"], "episode -1 is out of range"),
     (["--frame=3"], "frame 3 is out of range: episode 0 has 3 frames (0..2)"),
     (["--camera=observation.images.top"],
-     "camera 'observation.images.top' is not in local/annotate_test: pass --camera= one of "
-     "observation.image, observation.images.wrist"),
+     ("camera 'observation.images.top' is not in local/annotate_test: pass --camera= one of "
+      "observation.image, observation.images.wrist")),
     (["--points=[[10, 10], [300, 10]]"], "point 1 (p1) at [300.0, 10.0] is outside the 224x224 image"),
     (["--points=[[10, 10], [-0.5, 10]]"], "is outside the 224x224 image"),
     (["--points=[[10, 10], [10.3, 10.2]]"], "points 0 (p0) and 1 (p1) are the same pixel"),
@@ -277,3 +277,33 @@ def test_points_flag_forms():
     assert annotate.parse_points("[[1.0, 2.5]]") == [[1.0, 2.5]]
     with pytest.raises(P3POError, match="finite"):
         annotate.parse_points("[[NaN, 1]]")
+
+
+@pytest.mark.slow
+def test_from_landmarks_on_a_recorded_sim_episode(tmp_path):
+    """The real recorder's dataset: the landmark names and their per-frame projections line up."""
+    import subprocess
+    import sys
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_p3po.env import LANDMARK_NAMES
+
+    root = tmp_path / "xarm_lift"
+    r = subprocess.run([str(Path(sys.executable).parent / "lerobot-p3po"), "record", "--env.type=xarm",
+                        "--dataset.repo_id=local/xarm_lift", f"--dataset.root={root}", "--num_episodes=1",
+                        "--seed=0"], check=False, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    names = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip", "right_fingertip"]
+    assert set(names) <= set(LANDMARK_NAMES)
+    out = tmp_path / "ann.json"
+    annotate.main(["--dataset.repo_id=local/xarm_lift", f"--dataset.root={root}", "--frame=5",
+                   f"--output={out}", f"--from_landmarks={','.join(names)}"])
+    ann = Annotation.load(out)
+    row = LeRobotDataset("local/xarm_lift", root=root)[5]
+    px = row["observation.landmarks_px"].numpy().reshape(-1, 2)
+    want = [px[LANDMARK_NAMES.index(n)].tolist() for n in names]
+    np.testing.assert_allclose(ann.points, want, atol=1e-4)
+    assert ann.labels == ann.landmarks == names and ann.image_size == [224, 224]
+    frame = (row["observation.image"].numpy().transpose(1, 2, 0) * 255).round()
+    assert np.abs(ann.image.astype(float) - frame).mean() < 1.0  # the same decoded frame
