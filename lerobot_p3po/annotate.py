@@ -58,6 +58,8 @@ class DatasetSourceConfig:
 
 @dataclass
 class AnnotateConfig:
+    """Click K points on one frame (a local page), or give them with --points / --from_landmarks."""
+
     dataset: DatasetSourceConfig = field(default_factory=DatasetSourceConfig)
     episode: int = 0  # episode index of the reference demonstration
     frame: int = 0  # frame index inside that episode
@@ -273,7 +275,11 @@ class AnnotationServer:
         self.png = png.tobytes()
         self.saved: Annotation | None = None
         self.lock = threading.Lock()  # one save at a time
-        self.httpd = ThreadingHTTPServer((host, port), self._handler())
+        try:
+            self.httpd = ThreadingHTTPServer((host, port), self._handler())
+        except OSError as e:
+            raise P3POError(f"cannot serve the page on {host}:{port} ({e.strerror}): pass another --port, "
+                            "or --port=0 for any free one") from None
         self.httpd.daemon_threads = True
 
     @property

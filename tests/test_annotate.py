@@ -307,3 +307,15 @@ def test_from_landmarks_on_a_recorded_sim_episode(tmp_path):
     assert ann.labels == ann.landmarks == names and ann.image_size == [224, 224]
     frame = (row["observation.image"].numpy().transpose(1, 2, 0) * 255).round()
     assert np.abs(ann.image.astype(float) - frame).mean() < 1.0  # the same decoded frame
+
+
+def test_port_in_use_is_one_line_error(image_ds, tmp_path):
+    import socket
+
+    frame = annotate.read_frame(REPO, str(image_ds), 0, 0, "observation.image")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(P3POError, match=f"cannot serve the page on 127.0.0.1:{port}"):
+            annotate.AnnotationServer(frame, tmp_path / "a.json", port=port)
