@@ -29,6 +29,8 @@ from lerobot_p3po.errors import P3POError
 
 # Colour contrast (CIE Lab units) above which a pixel stands out from the local background.
 SALIENCY_LAB = 12.0
+# Colour distance (Lab) within which a pixel shares the colour of the pixels at the points.
+SEED_LAB = 25.0
 # An object whose mean chroma is below this is achromatic (grey, black, white): hue is noise.
 CHROMATIC_MIN = 10.0
 
@@ -68,14 +70,25 @@ def _roi(points: np.ndarray, shape: tuple[int, int], margin_frac: float = 0.6, m
 
 
 def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
-    """The object in an ROI: connected regions that stand out from the ROI's border colour and
-    touch (within 3 px) one of the points."""
+    """The object in an ROI: pixels that stand out from the ROI's border colour AND share the
+    colours found at the points (a different-coloured neighbour touching the object in the image
+    is left out), in connected regions that touch (within 3 px) one of the points."""
     border = np.concatenate([lab_roi[0], lab_roi[-1], lab_roi[:, 0], lab_roi[:, -1]])
     bg = np.median(border, axis=0)
-    fg = (np.linalg.norm(lab_roi - bg, axis=-1) > SALIENCY_LAB).astype(np.uint8)
-    n, comp = cv2.connectedComponents(fg, connectivity=8)
-    keep = np.zeros(n, bool)
+    fg = np.linalg.norm(lab_roi - bg, axis=-1) > SALIENCY_LAB
     h, w = fg.shape
+    seeds = []
+    for u, v in points_roi:
+        ui, vi = int(round(u)), int(round(v))
+        win = (slice(max(vi - 2, 0), vi + 3), slice(max(ui - 2, 0), ui + 3))
+        seeds.append(lab_roi[win][fg[win]])
+    seeds = np.concatenate(seeds) if seeds else np.zeros((0, 3), np.float32)
+    if len(seeds):
+        seeds = seeds[:: max(1, len(seeds) // 64)]
+        d = np.linalg.norm(lab_roi[:, :, None, :] - seeds[None, None], axis=-1).min(-1)
+        fg &= d < SEED_LAB
+    n, comp = cv2.connectedComponents(fg.astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
     for u, v in points_roi:
         ui, vi = int(round(u)), int(round(v))
         win = comp[max(vi - 3, 0) : vi + 4, max(ui - 3, 0) : ui + 4]
@@ -159,8 +172,44 @@ def _subpixel(r: np.ndarray, y: int, x: int) -> tuple[float, float]:
     return x + dx, y + dy
 
 
+def _masked_ncc(image_ch: np.ndarray, template: np.ndarray, mask: np.ndarray, weights) -> np.ndarray | None:
+    """Weighted sum over channels of masked zero-mean NCC, every placement of the template in a
+    (small) image; numpy over sliding windows, cheaper than OpenCV's masked path for search windows
+    of a few pixels."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    th, tw = template.shape[:2]
+    m = mask.astype(np.float32)
+    n = float(m.sum())
+    if n < 4:
+        return None
+    total = None
+    for c, wgt in enumerate(weights):
+        if wgt == 0:
+            continue
+        t = template[..., c]
+        tm = float((t * m).sum()) / n
+        tz = (t - tm) * m
+        tn = float(np.sqrt((tz * tz).sum()))
+        t_sd = tn / np.sqrt(n)
+        if t_sd < 1e-3:
+            continue
+        win = sliding_window_view(image_ch[..., c], (th, tw))  # (Hr, Wr, th, tw)
+        num = np.einsum("ijkl,kl->ij", win, tz, optimize=True)
+        s1 = np.einsum("ijkl,kl->ij", win, m, optimize=True)
+        s2 = np.einsum("ijkl,kl->ij", win * win, m, optimize=True)
+        var = np.maximum(s2 / n - (s1 / n) ** 2, 0.0)
+        sd = np.sqrt(var)
+        r = num / (tn * np.sqrt(n) * np.maximum(sd, 1e-6))
+        r = r * np.clip(sd / (0.5 * t_sd), 0.0, 1.0)
+        total = wgt * r if total is None else total + wgt * r
+    return total
+
+
 def ncc_map(image_ch: np.ndarray, template: np.ndarray, mask: np.ndarray | None, weights) -> np.ndarray:
     """Weighted sum over channels of zero-mean NCC maps (flat windows score 0)."""
+    if mask is not None:
+        return _masked_ncc(image_ch, template, mask, weights)
     total = None
     for c, wgt in enumerate(weights):
         if wgt == 0:
@@ -169,10 +218,7 @@ def ncc_map(image_ch: np.ndarray, template: np.ndarray, mask: np.ndarray | None,
         if t.std() < 1e-3:
             continue
         img = np.ascontiguousarray(image_ch[..., c])
-        if mask is not None:
-            r = cv2.matchTemplate(img, t, cv2.TM_CCOEFF_NORMED, mask=mask.astype(np.float32))
-        else:
-            r = cv2.matchTemplate(img, t, cv2.TM_CCOEFF_NORMED)
+        r = cv2.matchTemplate(img, t, cv2.TM_CCOEFF_NORMED)
         r = np.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0)
         # Windows with (almost) no contrast in this channel carry no evidence: NCC there is noise.
         th, tw = t.shape

@@ -1,0 +1,219 @@
+"""Weight-free online point tracker for low-texture scenes (the `classical` backend).
+
+Plain pyramidal LK is dragged off textureless objects when something passes over them (DESIGN
+§7), so this tracker follows OBJECTS, not pixels:
+
+  init    the points are grouped into objects as by the correspondence (the annotation's grouping);
+          each object's appearance is re-learned from the episode's first frame: its silhouette,
+          lightness, chroma and hue there (a new cube colour or size is learned, not assumed);
+  track   per frame, each object's template, sampled sparsely on its silhouette, is searched in a
+          small window around its last placement and scale (objects move ~1 px per frame in this
+          scene; the window bounds how far a point can ever jump in one frame). Each point is then
+          refined with a patch of its own surroundings, close to the object-level prediction
+          (an object's parts may move a little on their own: closing fingers);
+  occlude a point whose patch no longer matches (something in front of it) is flagged not visible
+          and moves with its object, so it never drifts onto the occluder; an object whose
+          template no longer matches at all holds its last placement.
+One frame per call, no look-ahead: the same code runs in the dataset processor and at deployment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from lerobot_p3po.backends.classical_correspondence import (
+    build_model,
+    channels,
+    group_points,
+    to_lab,
+)
+from lerobot_p3po.errors import P3POError
+
+
+@dataclass
+class _Sparse:
+    """A template as sample coordinates (S, 2) relative to its origin, values (S, C), weights (S,)."""
+
+    q: np.ndarray
+    val: np.ndarray
+    wgt: np.ndarray
+
+    def prepared(self, ch_weights):
+        """Zero-mean, weighted template per channel, and its norm (the fixed half of NCC)."""
+        w = self.wgt / self.wgt.sum()
+        mean = (self.val * w[:, None]).sum(0)
+        tz = (self.val - mean) * w[:, None]
+        tsd = np.sqrt(((self.val - mean) ** 2 * w[:, None]).sum(0))
+        return w, tz, tsd
+
+
+def _ncc(samples: np.ndarray, w: np.ndarray, tz: np.ndarray, tsd: np.ndarray, ch_weights) -> np.ndarray:
+    """samples (P, S, C) -> (P,) weighted sum over channels of weighted zero-mean NCC; a channel
+    with no contrast in the template is ignored, and windows flatter than half the template's
+    contrast are discounted (NCC of a flat window is noise)."""
+    mean = np.einsum("psc,s->pc", samples, w)
+    var = np.maximum(np.einsum("psc,s->pc", samples * samples, w) - mean * mean, 0.0)
+    sd = np.sqrt(var)
+    num = np.einsum("psc,sc->pc", samples, tz)
+    r = num / np.maximum(sd * tsd, 1e-6) * np.clip(sd / np.maximum(0.5 * tsd, 1e-6), 0.0, 1.0)
+    cw = np.asarray(ch_weights, np.float32) * (tsd > 1e-3)
+    return r @ cw
+
+
+def _sample(ch: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of (H, W, C) at float maps x, y of shape (P, S) -> (P, S, C)."""
+    out = cv2.remap(ch, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(*x.shape, ch.shape[-1])
+
+
+def _parabola(a: float, b: float, c: float) -> float:
+    den = a - 2 * b + c
+    return 0.0 if abs(den) < 1e-9 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+
+
+def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int):
+    """Best placement (origin + integer offset, refined to sub-pixel) of a sparse template around
+    `origin` at `scale`. Returns (origin', score)."""
+    w, tz, tsd = prep
+    d = np.arange(-radius, radius + 1, dtype=np.float32)
+    dx, dy = np.meshgrid(d, d)
+    dx, dy = dx.ravel(), dy.ravel()
+    x = origin[0] + dx[:, None] + scale * tmpl.q[None, :, 0]
+    y = origin[1] + dy[:, None] + scale * tmpl.q[None, :, 1]
+    r = _ncc(_sample(ch, x, y), w, tz, tsd, ch_weights).reshape(2 * radius + 1, 2 * radius + 1)
+    iy, ix = np.unravel_index(int(np.argmax(r)), r.shape)
+    fx = _parabola(r[iy, ix - 1], r[iy, ix], r[iy, ix + 1]) if 0 < ix < 2 * radius else 0.0
+    fy = _parabola(r[iy - 1, ix], r[iy, ix], r[iy + 1, ix]) if 0 < iy < 2 * radius else 0.0
+    on_border = ix in (0, 2 * radius) or iy in (0, 2 * radius)
+    best = np.array([origin[0] + d[ix] + fx, origin[1] + d[iy] + fy], np.float32)
+    return best, float(r[iy, ix]), on_border
+
+
+def _patch_lab(lab: np.ndarray, p: np.ndarray, r: int = 1) -> np.ndarray:
+    """(2r+1)^2 Lab values around a point (bilinear), (N, 3)."""
+    d = np.arange(-r, r + 1, dtype=np.float32)
+    dx, dy = np.meshgrid(d, d)
+    return _sample(lab, (p[0] + dx).reshape(1, -1), (p[1] + dy).reshape(1, -1))[0]
+
+
+def _colour_change(lab: np.ndarray, p: np.ndarray, ref: np.ndarray, shift: int = 1) -> float:
+    """Smallest (over +-shift px) median Lab distance between the 3x3 colours around p and ref."""
+    best = np.inf
+    for sx in range(-shift, shift + 1):
+        for sy in range(-shift, shift + 1):
+            cur = _patch_lab(lab, p + np.array([sx, sy], np.float32))
+            best = min(best, float(np.median(np.linalg.norm(cur - ref, axis=-1))))
+    return best
+
+
+class _Object:
+    """Tracking state of one group of points."""
+
+    def __init__(self, lab, pts, index, point_radius: int, max_samples: int):
+        m = build_model(lab, pts, index)
+        self.index, self.hue_ab, self.chroma = m.index, m.hue_ab, m.chroma
+        self.ch_weights = (1.0, 1.0, 1.0) if m.hue_ab is not None else (1.0, 0.0)
+        x0, y0, x1, y1 = m.box
+        self.size = (x1 - x0, y1 - y0)
+        # Object template: the silhouette plus a 1 px rim (its edge is what pins it down).
+        sil = cv2.dilate(m.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        vv, uu = np.nonzero(sil)
+        step = max(1, int(np.ceil(np.sqrt(len(uu) / max_samples))))
+        keep = ((uu % step) == 0) & ((vv % step) == 0)
+        q = np.stack([uu[keep], vv[keep]], 1).astype(np.float32)
+        self.tmpl = _Sparse(q, m.template[vv[keep], uu[keep]], np.ones(len(q), np.float32))
+        self.prep = self.tmpl.prepared(self.ch_weights)
+        # Point patches: every ROI pixel within point_radius of the point (context included).
+        self.points_rel = m.points_rel
+        self.patches = []
+        vv, uu = np.mgrid[0 : y1 - y0, 0 : x1 - x0]
+        for pu, pv in m.points_rel:
+            sel = (np.abs(uu - pu) <= point_radius) & (np.abs(vv - pv) <= point_radius)
+            qq = np.stack([uu[sel] - pu, vv[sel] - pv], 1).astype(np.float32)
+            t = _Sparse(qq, m.template[vv[sel], uu[sel]], np.ones(len(qq), np.float32))
+            self.patches.append((t, t.prepared(self.ch_weights)))
+        # Each point's own colour (3x3 around it) on the first frame: the occlusion test's reference.
+        self.point_lab = np.stack([_patch_lab(lab, p) for p in pts[index]])
+        self.origin = np.array([x0, y0], np.float32)
+        self.scale = 1.0
+        self.init_score = None
+
+
+class ClassicalTracker:
+    def __init__(
+        self,
+        annotation,
+        search_px: int = 3,
+        scale_step: float = 0.015,
+        refine_px: int = 2,
+        point_radius: int = 5,
+        visible_score: float = 0.55,
+        lost_score: float = 0.35,
+        max_samples: int = 400,
+    ):
+        self.groups = group_points(
+            annotation.points_array, tuple(annotation.image_size), getattr(annotation, "object_ids", None)
+        )
+        self.num_points = annotation.num_points
+        self.search_px, self.scale_step, self.refine_px = search_px, scale_step, refine_px
+        self.point_radius, self.max_samples = point_radius, max_samples
+        self.visible_score, self.lost_score = visible_score, lost_score
+        self._objects: list[_Object] = []
+
+    def init(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, np.float32).reshape(-1, 2)
+        if len(pts) != self.num_points:
+            raise P3POError(f"tracker built for {self.num_points} points got {len(pts)}")
+        lab = to_lab(image)
+        self._objects = [_Object(lab, pts, idx, self.point_radius, self.max_samples) for idx in self.groups]
+        self.points = pts.copy()
+        self.visible = np.ones(self.num_points, bool)
+        self.colour_change = np.zeros(self.num_points, np.float32)
+        self.patch_score = np.zeros(self.num_points, np.float32)
+        return self.visible.copy()
+
+    def _channels(self, image, o: _Object):
+        """Matching channels on a crop around the object's reachable placements."""
+        h, w = image.shape[:2]
+        m = self.search_px + self.refine_px + self.point_radius + 3
+        sw, sh = o.size[0] * o.scale, o.size[1] * o.scale
+        x0, y0 = max(int(o.origin[0]) - m, 0), max(int(o.origin[1]) - m, 0)
+        x1, y1 = min(int(o.origin[0] + sw) + m + 1, w), min(int(o.origin[1] + sh) + m + 1, h)
+        lab = to_lab(image[y0:y1, x0:x1])
+        return channels(lab, o.hue_ab, o.chroma), lab, np.array([x0, y0], np.float32)
+
+    def track(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not self._objects:
+            raise P3POError("ClassicalTracker.track called before init")
+        for o in self._objects:
+            ch, lab, off = self._channels(image, o)
+            origin = o.origin - off
+            best = (origin, -np.inf, o.scale)
+            for s in (o.scale * (1 - self.scale_step), o.scale, o.scale * (1 + self.scale_step)):
+                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, self.search_px)
+                if border:  # moved further than the window: look once more around the new spot
+                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, self.search_px)
+                if sc > best[1]:
+                    best = (org, sc, s)
+            org, sc, s = best
+            if o.init_score is None:
+                o.init_score = max(sc, 1e-3)
+            if sc < self.lost_score * o.init_score:
+                # The object is gone (fully occluded or out of view): hold it, flag its points.
+                self.visible[o.index] = False
+                continue
+            o.origin, o.scale = org + off, s
+            for j, (patch, prep) in enumerate(o.patches):
+                pred = org + s * o.points_rel[j]
+                p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, self.refine_px)
+                ok = psc >= self.visible_score * sum(1 for c in o.ch_weights if c)
+                q = p if ok else pred
+                self.points[o.index[j]] = q + off
+                self.colour_change[o.index[j]] = _colour_change(lab, q, o.point_lab[j])
+                self.patch_score[o.index[j]] = psc
+                self.visible[o.index[j]] = ok
+        return self.points.copy(), self.visible.copy()
