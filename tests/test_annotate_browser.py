@@ -158,6 +158,23 @@ def test_click_drag_delete_label_undo_save(dataset, tmp_path):
             assert count() == 5
             page.keyboard.press("Control+z")
             assert count() == 4
+            # the wheel zooms about the pointer; clicks still land on the right pixel; 0 fits again
+            page.mouse.move(*at(*c))
+            page.mouse.wheel(0, -120)
+            page.wait_for_function(f"document.getElementById('frame').getBoundingClientRect().width > {box['width']}")
+            zbox = page.locator("#frame").bounding_box()
+            zs = zbox["width"] / W
+            assert zs == scale + 1
+            cx, cy = zbox["x"] + (c[0] + 0.5) * zs, zbox["y"] + (c[1] + 0.5) * zs
+            assert 0 < cx < 1280 - 380 and 40 < cy < 800  # scrolled to keep c in view (edges clamp)
+            g = (170.25, 185.75)
+            page.mouse.click(zbox["x"] + (g[0] + 0.5) * zs, zbox["y"] + (g[1] + 0.5) * zs)
+            assert count() == 5 and np.allclose(rows()[4][1], g, atol=0.01)
+            page.click("#undo")
+            page.keyboard.press("0")
+            page.wait_for_function(f"document.getElementById('frame').getBoundingClientRect().width === {box['width']}")
+            box = page.locator("#frame").bounding_box()
+            assert count() == 4
 
             expected = [("handle", a), ("p1", b2), ("p2", c), ("tip", e)]
             for (lab, xy), (want_lab, want_xy) in zip(rows(), expected, strict=True):

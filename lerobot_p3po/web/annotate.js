@@ -5,7 +5,7 @@
 
 const PALETTE = ["#ff5a5f", "#4cd487", "#4c8dff", "#ffc53d", "#c77dff",
                  "#2ed3d3", "#ff8c42", "#f06bd0", "#a3e048", "#b0b7c3"];
-const HIT_PX = 10;     // screen pixels: a press this close to a point grabs it
+const HIT_PX = 7;      // screen pixels: a press this close to a point grabs it
 const DRAG_PX = 3;     // screen pixels of motion before a press becomes a drag
 const SVG_NS = "http://www.w3.org/2000/svg";
 
@@ -14,7 +14,7 @@ const img = $("frame"), svg = $("overlay"), list = $("points"), statusEl = $("st
 
 const state = { points: [], labels: [], selected: -1 };
 const history = [];
-let W = 0, H = 0, zoom = null, scale = 1, drag = null, done = false, labelEdit = null;
+let W = 0, H = 0, zoom = null, scale = 1, drag = null, done = false, labelEdit = null, showLabels = true;
 
 // ---- state and undo --------------------------------------------------------------------------
 const snapshot = () => ({ points: state.points.map((p) => p.slice()), labels: state.labels.slice(),
@@ -82,14 +82,12 @@ function renderOverlay() {
   state.points.forEach(([x, y], i) => {
     const colour = PALETTE[i % PALETTE.length], sel = i === state.selected;
     const g = el("g", { class: "mark" + (sel ? " selected" : ""), "data-i": i }, svg);
-    if (sel) el("circle", { cx: x, cy: y, r: 11 * k, fill: "none", stroke: "#fff", "stroke-width": 2 }, g);
-    el("circle", { cx: x, cy: y, r: 7 * k, fill: "none", stroke: "#000", "stroke-width": 3.5, opacity: 0.6 }, g);
-    el("circle", { cx: x, cy: y, r: 7 * k, fill: "none", stroke: colour, "stroke-width": 2 }, g);
-    for (const [dx, dy] of [[1, 0], [-1, 0], [0, 1], [0, -1]]) {  // crosshair with a gap: the pixel stays visible
-      el("line", { x1: x + dx * 2.5 * k, y1: y + dy * 2.5 * k, x2: x + dx * 5 * k, y2: y + dy * 5 * k,
-                   stroke: colour, "stroke-width": 1.5 }, g);
-    }
-    const t = el("text", { x: x + 10 * k, y: y - 9 * k, fill: colour, "font-size": 13 * k,
+    if (sel) el("circle", { cx: x, cy: y, r: 9 * k, fill: "none", stroke: "#fff", "stroke-width": 1.5 }, g);
+    el("circle", { cx: x, cy: y, r: 5.5 * k, fill: "none", stroke: "#000", "stroke-width": 3, opacity: 0.55 }, g);
+    el("circle", { cx: x, cy: y, r: 5.5 * k, fill: "none", stroke: colour, "stroke-width": 1.5 }, g);
+    el("circle", { cx: x, cy: y, r: 0.9 * k, fill: colour, stroke: "none" }, g);  // the exact spot
+    if (!showLabels) return;
+    const t = el("text", { x: x + 8 * k, y: y - 7 * k, fill: colour, "font-size": 12 * k,
                            "stroke-width": 3 * k }, g);
     t.textContent = state.labels[i];
   });
@@ -163,10 +161,25 @@ function fit() {
   $("zoom-level").textContent = "×" + (Number.isInteger(scale) ? scale : scale.toFixed(2));
   render();
 }
-function setZoom(z) {
+function setZoom(z, e) {  // e: keep the image point under this pointer where it is
+  const stage = $("stage"), before = e && toImage(e);
   zoom = z === null ? null : Math.max(1, Math.min(32, Math.round(z)));
   fit();
+  if (before) {
+    const r = img.getBoundingClientRect(), s = r.width / W;
+    stage.scrollLeft += r.left + (before[0] + 0.5) * s - e.clientX;
+    stage.scrollTop += r.top + (before[1] + 0.5) * s - e.clientY;
+  }
 }
+let wheel = 0;
+$("stage").addEventListener("wheel", (e) => {  // wheel zooms about the pointer; Shift+wheel scrolls
+  if (e.shiftKey || !W) return;
+  e.preventDefault();
+  wheel += e.deltaY;
+  if (Math.abs(wheel) < 60) return;  // a trackpad's small pans do not zoom
+  setZoom(scale + (wheel < 0 ? 1 : -1), e);
+  wheel = 0;
+}, { passive: false });
 function setStatus(text, kind) {
   statusEl.textContent = text;
   statusEl.className = "status" + (kind ? " " + kind : "");
@@ -233,6 +246,7 @@ document.addEventListener("keydown", (e) => {
   if (e.key === "+" || e.key === "=") { setZoom(scale + 1); return; }
   if (e.key === "-") { setZoom(scale - 1); return; }
   if (e.key === "0") { setZoom(null); return; }
+  if (e.key === "l" || e.key === "L") { showLabels = !showLabels; render(); return; }
   const step = e.shiftKey ? 0.1 : 1;
   const nudge = { ArrowLeft: [-step, 0], ArrowRight: [step, 0], ArrowUp: [0, -step], ArrowDown: [0, step] }[e.key];
   if (nudge && i >= 0) {
