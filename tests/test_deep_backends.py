@@ -18,7 +18,6 @@ square by its centroid. That tests our windowing / query / support-grid plumbing
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -452,6 +451,22 @@ def test_cotracker_track_before_init(hub_repo):
         tracker.track(np.zeros((8, 8, 3), np.uint8))
 
 
-def test_tiny_vocab_file_is_plain_json(tiny_sd):
-    """The tiny tokenizer really is on disk (transformers 5 silently builds an empty one otherwise)."""
-    assert len(json.loads((tiny_sd / "tokenizer" / "tokenizer.json").read_text())["model"]["vocab"]) > 4
+def test_dift_copy_without_tokenizer_is_refused(tiny_sd, small_dift, tmp_path):
+    """transformers 5 silently builds an empty tokenizer when tokenizer/ is missing: we refuse it."""
+    import shutil
+
+    broken = shutil.copytree(tiny_sd, tmp_path / "sd", ignore=shutil.ignore_patterns("tokenizer"))
+    with pytest.raises(P3POError) as e:
+        make_correspondence("dift", annotation(textured()), **asdict(DIFTOptions(model_id=str(broken))))
+    assert_one_line(e, "tokenizer", "--dift.model_id=/path")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_dift_on_cuda_float16(tiny_sd, small_dift):
+    img = textured()
+    corr = make_correspondence(
+        "dift", annotation(img), **asdict(DIFTOptions(model_id=str(tiny_sd), ensemble_size=2, device="cuda"))
+    )
+    assert corr.featurizer.dtype == torch.float16
+    out = corr(img)
+    assert out.shape == (3, 2) and np.abs(out - np.array(POINTS)).max() <= 1.0, out
