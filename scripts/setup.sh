@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 find_python() {
-  for cand in python3.13 python3.12 python3; do
+  for cand in python3.12 python3.13 python3; do
     if command -v "$cand" >/dev/null 2>&1 && "$cand" -c 'import sys; sys.exit(sys.version_info < (3, 12))' 2>/dev/null; then
       echo "$cand"; return
     fi
@@ -13,7 +13,7 @@ find_python() {
   # pyenv's python3.12 shim refuses to run unless a version is selected: pick the newest 3.12/3.13.
   if command -v pyenv >/dev/null 2>&1; then
     local v
-    for v in $(ls "$(pyenv root)/versions" 2>/dev/null | grep -E '^3\.1[23]\.[0-9]+$' | sort -V -r); do
+    for v in $(ls "$(pyenv root)/versions" 2>/dev/null | grep -E "^3\.1[23]\.[0-9]+$" | sort -V); do
       local py="$(pyenv root)/versions/$v/bin/python3"
       [ -x "$py" ] && { echo "$py"; return; }
     done
