@@ -317,7 +317,34 @@ def test_lerobot_eval_with_landmarks(trained):
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170)
     assert r.returncode == 0, r.stderr[-3000:]
     info = json.loads((tmp / "eval" / "eval_info.json").read_text())
-    assert len(info["per_episode"]) == 1
+    assert info["overall"]["n_episodes"] == 1
+
+
+def test_landmark_oracle_lifts_ground_truth():
+    """Online keypoints from the env's observation (as lerobot-eval batches it) land on the sim's truth."""
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
+
+    ann = landmark_annotation()
+    cfg = small_config(keypoints_source="landmarks", annotation=ann.to_dict(with_image=True),
+                       pipeline=dataclasses.asdict(PipelineSettings()))
+    policy = P3POPolicy(cfg).eval()
+    env = XarmLiftEnv()
+    try:
+        obs, _ = env.reset(seed=1)
+        truth = env.landmarks_camera()[[LANDMARK_NAMES.index(n) for n in LANDMARKS]]
+    finally:
+        env.close()
+    batch = preprocess_observation({k: v[None] for k, v in obs.items()})
+    got = policy.online_keypoints(batch).reshape(K, 3).numpy()
+    visible = obs["landmarks_visible"][[LANDMARK_NAMES.index(n) for n in LANDMARKS]] > 0
+    cube = visible & np.array([n.startswith("cube") for n in LANDMARKS])
+    assert cube.sum() == 2 and np.isfinite(got).all()
+    assert np.abs(got[cube] - truth[cube]).max() < 0.02  # metres, on the cube's faces
+    # each point lies on its landmark's camera ray (depth can read a nearer surface at a thin finger)
+    rays = got / got[:, 2:]
+    assert np.abs(rays - truth / truth[:, 2:]).max() < 0.01
 
 
 def test_make_policy_keeps_only_keypoints(tmp_path):

@@ -67,8 +67,10 @@ class P3POConfig(PreTrainedConfig):
     """The annotation (Annotation.to_dict(with_image=True)), copied from the dataset's meta at training."""
     pipeline: dict | None = None
     """The keypoint pipeline settings (dataclasses.asdict(PipelineSettings)), copied like the annotation."""
-    torch_threads: int = 1
-    """torch intra-op threads set by the policy on CPU (the model is small: more threads cost more); 0 leaves torch's choice."""
+    train_threads: int = 0
+    """torch intra-op threads for training on CPU; 0 keeps torch's default (one per physical core)."""
+    inference_threads: int = 1
+    """torch intra-op threads for select_action on CPU (a 10-token model: threads only add latency); 0 keeps torch's."""
 
     # Training preset
     optimizer_lr: float = 1e-4

@@ -86,10 +86,16 @@ class PointPolicyNet(nn.Module):
         nn.init.normal_(self.pos_emb, std=0.02)
 
     def forward(self, x: Tensor) -> Tensor:
-        b, t, _ = x.shape
-        h = self.drop(self.encoder(x) + self.action_token + self.pos_emb[-t:])
-        h = self.ln_f(self.blocks(h))
-        return self.head(h).view(b, t, self.chunk, self.action_dim)
+        return self.act(self.attend(self.encoder(x)))
+
+    def attend(self, e: Tensor) -> Tensor:
+        """(B, T, w) encoded steps -> (B, T, w): each step with its action token, seeing steps <= t."""
+        h = self.drop(e + self.action_token + self.pos_emb[-e.shape[1] :])
+        return self.ln_f(self.blocks(h))
+
+    def act(self, h: Tensor) -> Tensor:
+        """(..., w) -> (..., chunk, A)."""
+        return self.head(h).unflatten(-1, (self.chunk, self.action_dim))
 
 
 # ---- deployment helpers -----------------------------------------------------------------------
@@ -170,8 +176,6 @@ class P3POPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
-        if config.torch_threads > 0 and str(config.device).startswith("cpu"):
-            torch.set_num_threads(config.torch_threads)
         k3 = config.input_features[OBS_KEYPOINTS].shape[0]
         self.state_dim = config.input_features[OBS_STATE].shape[0] if config.use_state else 0
         k = k3 // 3
@@ -187,10 +191,15 @@ class P3POPolicy(PreTrainedPolicy):
             self.kp_mean.copy_(torch.as_tensor(np.asarray(stats["mean"]), dtype=torch.float32).reshape(k3))
             self.kp_std.copy_(torch.as_tensor(np.asarray(stats["std"]), dtype=torch.float32).reshape(k3))
         self._pair_i, self._pair_j = torch.triu_indices(k, k, offset=1)
+        self._default_threads = torch.get_num_threads()
         self.reset()
 
     def get_optim_params(self) -> dict:
         return self.parameters()
+
+    def _set_threads(self, n: int) -> None:
+        if n > 0 and self.kp_mean.device.type == "cpu" and torch.get_num_threads() != n:
+            torch.set_num_threads(n)
 
     # ---- features: raw keypoints (+ normalised state) -> per-step model inputs ----------------
     def point_features(self, keypoints: Tensor, state: Tensor | None = None) -> Tensor:
@@ -215,6 +224,7 @@ class P3POPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if OBS_KEYPOINTS not in batch:
             raise P3POError(f"the batch has no {OBS_KEYPOINTS}: run `lerobot-p3po propagate` on the dataset")
+        self._set_threads(self.config.train_threads or self._default_threads)
         x = self.point_features(batch[OBS_KEYPOINTS], batch.get(OBS_STATE))  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
         c = self.config.chunk_size
@@ -230,7 +240,7 @@ class P3POPolicy(PreTrainedPolicy):
     # ---- deployment -------------------------------------------------------------------------
     def reset(self) -> None:
         """New episode: empty history, queue and ensembler; correspondence runs again on the next frame."""
-        self._history: Tensor | None = None  # (B, T, D)
+        self._history: Tensor | None = None  # (B, T, w) encoded steps (the encoder is per step)
         self._queue: deque = deque(maxlen=self.config.n_action_steps)
         self._ensembler = (
             TemporalEnsembler(self.config.temporal_ensemble_coeff, self.config.chunk_size)
@@ -305,7 +315,7 @@ class P3POPolicy(PreTrainedPolicy):
         """Adds this step to the history. `observation.keypoints` (B, K*3) raw, when present, is used as
         is; otherwise the keypoints are computed online from the camera (or the sim's landmarks)."""
         kp = batch[OBS_KEYPOINTS] if OBS_KEYPOINTS in batch else self.online_keypoints(batch)
-        x = self.point_features(kp, batch.get(OBS_STATE))  # (B, D)
+        x = self.model.encoder(self.point_features(kp, batch.get(OBS_STATE)))  # (B, w)
         if self._history is None or self._history.shape[0] != x.shape[0]:
             # The first step is repeated back in time, as the dataset pads histories at an episode start.
             self._history = x[:, None].repeat(1, self.config.n_obs_steps, 1)
@@ -316,8 +326,9 @@ class P3POPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Observes this step; returns the chunk (B, chunk, A) predicted at the newest history position."""
         self.eval()
+        self._set_threads(self.config.inference_threads)
         self._observe(batch)
-        return self.model(self._history)[:, -1]
+        return self.model.act(self.model.attend(self._history)[:, -1])
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
