@@ -314,10 +314,26 @@ def place_points(model: ObjectModel, x0: float, y0: float, scale: float) -> np.n
     return (model.points_rel + 0.5) * scale - 0.5 + np.array([x0, y0], np.float32)
 
 
+def check_options(opts: dict, other: str) -> None:
+    """Options meant for the other classical backend are ignored; anything else is an error."""
+    import importlib
+    import inspect
+
+    module, cls = other.split(":")
+    known = set(inspect.signature(getattr(importlib.import_module(module), cls).__init__).parameters)
+    unknown = sorted(set(opts) - known)
+    if unknown:
+        raise P3POError(f"unknown classical backend option(s) {unknown}: see `lerobot-p3po propagate --help`")
+
+
 class ClassicalCorrespondence:
     """Annotation -> the same points on a new scene's frame (see the module docstring)."""
 
-    def __init__(self, annotation, min_scale: float = 0.7, max_scale: float = 1.4, num_scales: int = 15):
+    def __init__(
+        self, annotation, min_scale: float = 0.7, max_scale: float = 1.4, num_scales: int = 15, **tracker_opts
+    ):
+        # `--correspondence=classical --tracker=classical` share one options entry ("classical").
+        check_options(tracker_opts, "lerobot_p3po.backends.classical_tracker:ClassicalTracker")
         if annotation.image is None:
             raise P3POError("the classical correspondence needs the annotation's reference image")
         ref = annotation.image

@@ -27,6 +27,7 @@ import numpy as np
 from lerobot_p3po.backends.classical_correspondence import (
     build_model,
     channels,
+    check_options,
     group_points,
     to_lab,
 )
@@ -151,17 +152,20 @@ class ClassicalTracker:
         scale_step: float = 0.015,
         refine_px: int = 2,
         point_radius: int = 5,
-        visible_score: float = 0.55,
+        refine_score: float = 0.55,
+        visible_score: float = 0.3,
         lost_score: float = 0.35,
         max_samples: int = 400,
+        **correspondence_opts,
     ):
+        check_options(correspondence_opts, "lerobot_p3po.backends.classical_correspondence:ClassicalCorrespondence")
         self.groups = group_points(
             annotation.points_array, tuple(annotation.image_size), getattr(annotation, "object_ids", None)
         )
         self.num_points = annotation.num_points
         self.search_px, self.scale_step, self.refine_px = search_px, scale_step, refine_px
         self.point_radius, self.max_samples = point_radius, max_samples
-        self.visible_score, self.lost_score = visible_score, lost_score
+        self.refine_score, self.visible_score, self.lost_score = refine_score, visible_score, lost_score
         self._objects: list[_Object] = []
 
     def init(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -210,10 +214,11 @@ class ClassicalTracker:
             for j, (patch, prep) in enumerate(o.patches):
                 pred = org + s * o.points_rel[j]
                 p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, self.refine_px)
-                ok = psc >= self.visible_score * sum(1 for c in o.ch_weights if c)
+                nch = sum(1 for c in o.ch_weights if c)
+                ok = psc >= self.refine_score * nch
                 q = p if ok else pred
                 self.points[o.index[j]] = q + off
                 self.colour_change[o.index[j]] = _colour_change(lab, q, o.point_lab[j])
                 self.patch_score[o.index[j]] = psc
-                self.visible[o.index[j]] = ok
+                self.visible[o.index[j]] = psc >= self.visible_score * nch
         return self.points.copy(), self.visible.copy()
