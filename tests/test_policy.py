@@ -13,18 +13,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm, as LeRobot's plugin discovery does)
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors
-
-from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.errors import P3POError
-from lerobot_p3po.keypoints import PipelineSettings
 from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
 from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy, TemporalEnsembler
 from lerobot_p3po.policies.p3po.processor_p3po import make_p3po_pre_post_processors
+
+import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm, as LeRobot's plugin discovery does)
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.errors import P3POError
+from lerobot_p3po.keypoints import PipelineSettings
 
 K, A = 4, 4
 BIN = Path(sys.executable).parent
@@ -32,21 +31,21 @@ LANDMARKS = ["cube_top_center", "cube_top_corner_pp", "left_fingertip", "right_f
 
 
 def small_config(**kw) -> P3POConfig:
-    base = dict(
-        device="cpu",
-        dim_model=32,
-        n_heads=2,
-        n_layers=2,
-        encoder_hidden_dim=32,
-        head_hidden_dim=32,
-        n_obs_steps=4,
-        chunk_size=3,
-        input_features={
+    base = {
+        "device": "cpu",
+        "dim_model": 32,
+        "n_heads": 2,
+        "n_layers": 2,
+        "encoder_hidden_dim": 32,
+        "head_hidden_dim": 32,
+        "n_obs_steps": 4,
+        "chunk_size": 3,
+        "input_features": {
             OBS_KEYPOINTS: PolicyFeature(FeatureType.STATE, (K * 3,)),
             "observation.state": PolicyFeature(FeatureType.STATE, (4,)),
         },
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (A,))},
-    )
+        "output_features": {"action": PolicyFeature(FeatureType.ACTION, (A,))},
+    }
     return P3POConfig(**{**base, **kw})
 
 
@@ -68,7 +67,9 @@ def test_registered_and_found_by_lerobot():
     assert cfg.type == "p3po"
     assert cfg.observation_delta_indices == [-3, -2, -1, 0]
     assert cfg.action_delta_indices == [-3, -2, -1, 0, 1, 2]
-    assert "observation.state" not in P3POPolicy(cfg).config.input_features  # proprioception is off by default
+    assert (
+        "observation.state" not in P3POPolicy(cfg).config.input_features
+    )  # proprioception is off by default
     with_state = P3POPolicy(small_config(use_state=True))
     assert with_state.point_features(torch.zeros(2, K * 3), torch.zeros(2, 4)).shape == (2, K * 3 + 4)
 
@@ -119,7 +120,9 @@ def test_graph_representation_is_translation_invariant():
     x = torch.randn(2, 4, K * 3)
     shifted = x + torch.tensor([0.3, -1.0, 2.0]).repeat(K)
     assert policy.point_features(x).shape[-1] == K * (K - 1) // 2
-    assert torch.allclose(policy.model(policy.point_features(x)), policy.model(policy.point_features(shifted)), atol=1e-5)
+    assert torch.allclose(
+        policy.model(policy.point_features(x)), policy.model(policy.point_features(shifted)), atol=1e-5
+    )
     # points (not graph) do see the translation
     points = P3POPolicy(small_config()).eval()
     assert not torch.allclose(points.point_features(x), points.point_features(shifted))
@@ -127,8 +130,11 @@ def test_graph_representation_is_translation_invariant():
 
 def test_temporal_ensembling_hand_computed():
     ens = TemporalEnsembler(coeff=0.5, chunk_size=3)
-    chunks = [torch.tensor([[[1.0], [2.0], [3.0]]]), torch.tensor([[[10.0], [20.0], [30.0]]]),
-              torch.tensor([[[100.0], [200.0], [300.0]]])]
+    chunks = [
+        torch.tensor([[[1.0], [2.0], [3.0]]]),
+        torch.tensor([[[10.0], [20.0], [30.0]]]),
+        torch.tensor([[[100.0], [200.0], [300.0]]]),
+    ]
     out = [ens.update(c).item() for c in chunks]
     w0, w1, w2 = 1.0, math.exp(-0.5), math.exp(-1.0)  # oldest prediction weighs most
     assert out[0] == pytest.approx(1.0)
@@ -181,24 +187,42 @@ def test_config_errors():
 
 
 def test_missing_depth_is_a_clear_error():
-    ann = Annotation(points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]], labels=list("abcd"),
-                     image_size=[64, 64], landmarks=LANDMARKS)
-    cfg = small_config(keypoints_source="landmarks", annotation=ann.to_dict(),
-                       pipeline=dataclasses.asdict(PipelineSettings()))
+    ann = Annotation(
+        points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]],
+        labels=list("abcd"),
+        image_size=[64, 64],
+        landmarks=LANDMARKS,
+    )
+    cfg = small_config(
+        keypoints_source="landmarks",
+        annotation=ann.to_dict(),
+        pipeline=dataclasses.asdict(PipelineSettings()),
+    )
     policy = P3POPolicy(cfg)
-    obs = {"observation.image": torch.zeros(1, 3, 64, 64), "observation.camera_intrinsics": torch.eye(3).reshape(1, 9),
-           "observation.landmarks_px": torch.zeros(1, 16)}
+    obs = {
+        "observation.image": torch.zeros(1, 3, 64, 64),
+        "observation.camera_intrinsics": torch.eye(3).reshape(1, 9),
+        "observation.landmarks_px": torch.zeros(1, 16),
+    }
     with pytest.raises(P3POError, match="--env.render_depth=true"):
         policy.select_action(obs)
 
 
 def test_save_load_round_trip(tmp_path):
     torch.manual_seed(0)
-    ann = Annotation(points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]], labels=list("abcd"), image_size=[64, 64],
-                     image=np.full((64, 64, 3), 7, np.uint8))
-    cfg = small_config(annotation=ann.to_dict(with_image=True),
-                       pipeline=dataclasses.asdict(PipelineSettings(options={"classical": {"window": 3}})))
-    stats = {OBS_KEYPOINTS: {"mean": np.arange(K * 3, dtype=np.float32), "std": np.full(K * 3, 2.0, np.float32)}}
+    ann = Annotation(
+        points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]],
+        labels=list("abcd"),
+        image_size=[64, 64],
+        image=np.full((64, 64, 3), 7, np.uint8),
+    )
+    cfg = small_config(
+        annotation=ann.to_dict(with_image=True),
+        pipeline=dataclasses.asdict(PipelineSettings(options={"classical": {"window": 3}})),
+    )
+    stats = {
+        OBS_KEYPOINTS: {"mean": np.arange(K * 3, dtype=np.float32), "std": np.full(K * 3, 2.0, np.float32)}
+    }
     policy = P3POPolicy(cfg, dataset_stats=stats).eval()
     policy.save_pretrained(tmp_path)
     loaded = P3POPolicy.from_pretrained(tmp_path).eval()
@@ -219,17 +243,26 @@ def landmark_annotation() -> Annotation:
     finally:
         env.close()
     px = obs["landmarks_px"].reshape(-1, 2)[[LANDMARK_NAMES.index(n) for n in LANDMARKS]]
-    return Annotation(points=px.tolist(), labels=LANDMARKS, image_size=[224, 224], landmarks=LANDMARKS,
-                      image=obs["pixels"]).validate()
+    return Annotation(
+        points=px.tolist(), labels=LANDMARKS, image_size=[224, 224], landmarks=LANDMARKS, image=obs["pixels"]
+    ).validate()
 
 
-def make_keypoint_dataset(root: Path, annotation: Annotation, episodes: int = 3, length: int = 12) -> LeRobotDataset:
+def make_keypoint_dataset(
+    root: Path, annotation: Annotation, episodes: int = 3, length: int = 12
+) -> LeRobotDataset:
     labels = annotation.labels
-    info = {"p3po_annotation": annotation.to_dict(with_image=True),
-            "p3po_pipeline": dataclasses.asdict(PipelineSettings())}
+    info = {
+        "p3po_annotation": annotation.to_dict(with_image=True),
+        "p3po_pipeline": dataclasses.asdict(PipelineSettings()),
+    }
     features = {
-        OBS_KEYPOINTS: {"dtype": "float32", "shape": (K * 3,), "info": info,
-                        "names": [f"{lb}.{c}" for lb in labels for c in "xyz"]},
+        OBS_KEYPOINTS: {
+            "dtype": "float32",
+            "shape": (K * 3,),
+            "info": info,
+            "names": [f"{lb}.{c}" for lb in labels for c in "xyz"],
+        },
         "observation.keypoints_2d": {"dtype": "float32", "shape": (K * 2,), "names": None},
         "observation.keypoints_visible": {"dtype": "float32", "shape": (K,), "names": None},
         "observation.state": {"dtype": "float32", "shape": (4,), "names": None},
@@ -240,14 +273,16 @@ def make_keypoint_dataset(root: Path, annotation: Annotation, episodes: int = 3,
     for _ in range(episodes):
         start = rng.normal(0.5, 0.1, K * 3).astype(np.float32)
         for t in range(length):
-            ds.add_frame({
-                OBS_KEYPOINTS: start + 0.01 * t,
-                "observation.keypoints_2d": rng.uniform(0, 224, K * 2).astype(np.float32),
-                "observation.keypoints_visible": np.ones(K, np.float32),
-                "observation.state": rng.normal(size=4).astype(np.float32),
-                "action": np.tanh(start[:A] + 0.1 * t).astype(np.float32),
-                "task": "Lift the cube.",
-            })
+            ds.add_frame(
+                {
+                    OBS_KEYPOINTS: start + 0.01 * t,
+                    "observation.keypoints_2d": rng.uniform(0, 224, K * 2).astype(np.float32),
+                    "observation.keypoints_visible": np.ones(K, np.float32),
+                    "observation.state": rng.normal(size=4).astype(np.float32),
+                    "action": np.tanh(start[:A] + 0.1 * t).astype(np.float32),
+                    "task": "Lift the cube.",
+                }
+            )
         ds.save_episode()
     ds.finalize()
     return ds
@@ -260,19 +295,31 @@ def trained(tmp_path_factory):
     ann = landmark_annotation()
     make_keypoint_dataset(tmp / "data", ann)
     out = tmp / "out"
-    cmd = [str(BIN / "lerobot-train"), "--policy.type=p3po", "--dataset.repo_id=local/xarm_lift_kp",
-           f"--dataset.root={tmp / 'data'}", "--policy.device=cpu", "--policy.push_to_hub=false",
-           "--wandb.enable=false", "--steps=20", "--batch_size=8", "--num_workers=0", "--save_freq=20",
-           "--log_freq=10", "--policy.dim_model=64", f"--output_dir={out}"]
+    cmd = [
+        str(BIN / "lerobot-train"),
+        "--policy.type=p3po",
+        "--dataset.repo_id=local/xarm_lift_kp",
+        f"--dataset.root={tmp / 'data'}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--wandb.enable=false",
+        "--steps=20",
+        "--batch_size=8",
+        "--num_workers=0",
+        "--save_freq=20",
+        "--log_freq=10",
+        "--policy.dim_model=64",
+        f"--output_dir={out}",
+    ]
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170, check=False)
     assert r.returncode == 0, r.stderr[-3000:]
     return tmp, out / "checkpoints" / "last" / "pretrained_model", ann
 
 
 @pytest.mark.slow
 def test_lerobot_train_checkpoint_reloads(trained):
-    tmp, ckpt, ann = trained
+    tmp, ckpt, _ = trained
     cfg = json.loads((ckpt / "config.json").read_text())
     assert cfg["type"] == "p3po" and set(cfg["input_features"]) == {OBS_KEYPOINTS}
     assert cfg["annotation"]["landmarks"] == LANDMARKS and "image_png_base64" in cfg["annotation"]
@@ -285,8 +332,11 @@ def test_lerobot_train_checkpoint_reloads(trained):
     # Train/eval consistency: a dataset window through the preprocessor + model equals the same frames
     # fed one by one at deployment (keypoints arrive raw in both, the model normalises them).
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
-    ds = LeRobotDataset("local/xarm_lift_kp", root=tmp / "data",
-                        delta_timestamps={OBS_KEYPOINTS: [i / 15 for i in policy.config.observation_delta_indices]})
+    ds = LeRobotDataset(
+        "local/xarm_lift_kp",
+        root=tmp / "data",
+        delta_timestamps={OBS_KEYPOINTS: [i / 15 for i in policy.config.observation_delta_indices]},
+    )
     item = ds[12 + 9]  # episode 1, frame 9: a full history inside the episode
     batch = pre({k: v[None] if isinstance(v, torch.Tensor) else v for k, v in item.items()})
     assert torch.equal(batch[OBS_KEYPOINTS][0], item[OBS_KEYPOINTS])  # not normalised by the processor
@@ -310,11 +360,19 @@ def test_finetune_on_other_k_is_refused(trained, tmp_path):
 @pytest.mark.slow
 def test_lerobot_eval_with_landmarks(trained):
     tmp, ckpt, _ = trained
-    cmd = [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=xarm", "--eval.n_episodes=1",
-           "--eval.batch_size=1", "--policy.device=cpu", "--policy.keypoints_source=landmarks",
-           "--env.episode_length=30", f"--output_dir={tmp / 'eval'}"]
+    cmd = [
+        str(BIN / "lerobot-eval"),
+        f"--policy.path={ckpt}",
+        "--env.type=xarm",
+        "--eval.n_episodes=1",
+        "--eval.batch_size=1",
+        "--policy.device=cpu",
+        "--policy.keypoints_source=landmarks",
+        "--env.episode_length=30",
+        f"--output_dir={tmp / 'eval'}",
+    ]
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170, check=False)
     assert r.returncode == 0, r.stderr[-3000:]
     info = json.loads((tmp / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
@@ -327,8 +385,11 @@ def test_landmark_oracle_lifts_ground_truth():
     from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
 
     ann = landmark_annotation()
-    cfg = small_config(keypoints_source="landmarks", annotation=ann.to_dict(with_image=True),
-                       pipeline=dataclasses.asdict(PipelineSettings()))
+    cfg = small_config(
+        keypoints_source="landmarks",
+        annotation=ann.to_dict(with_image=True),
+        pipeline=dataclasses.asdict(PipelineSettings()),
+    )
     policy = P3POPolicy(cfg).eval()
     env = XarmLiftEnv()
     try:
@@ -349,8 +410,12 @@ def test_landmark_oracle_lifts_ground_truth():
 
 def test_make_policy_keeps_only_keypoints(tmp_path):
     """make_policy + the processor factory on a dataset's metadata, as lerobot-train calls them."""
-    ann = Annotation(points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]], labels=list("abcd"), image_size=[64, 64],
-                     image=np.zeros((64, 64, 3), np.uint8))
+    ann = Annotation(
+        points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]],
+        labels=list("abcd"),
+        image_size=[64, 64],
+        image=np.zeros((64, 64, 3), np.uint8),
+    )
     ds = make_keypoint_dataset(tmp_path / "d", ann, episodes=2, length=4)
     cfg = P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1)
     policy = make_policy(cfg, ds_meta=ds.meta)

@@ -68,9 +68,9 @@ class P3POConfig(PreTrainedConfig):
     pipeline: dict | None = None
     """The keypoint pipeline settings (dataclasses.asdict(PipelineSettings)), copied like the annotation."""
     train_threads: int = 0
-    """torch intra-op threads for training on CPU; 0 keeps torch's default (one per physical core)."""
+    """torch intra-op threads for training on CPU; 0: one per core but one (left to data loading)."""
     inference_threads: int = 1
-    """torch intra-op threads for select_action on CPU (a 10-token model: threads only add latency); 0 keeps torch's."""
+    """torch intra-op threads for select_action on CPU (a 10-token model: more only add latency); 0: auto."""
 
     # Training preset
     optimizer_lr: float = 1e-4
@@ -85,7 +85,9 @@ class P3POConfig(PreTrainedConfig):
         if self.representation not in REPRESENTATIONS:
             raise P3POError(f"unknown --policy.representation={self.representation}: use points or graph")
         if self.keypoints_source not in KEYPOINT_SOURCES:
-            raise P3POError(f"unknown --policy.keypoints_source={self.keypoints_source}: use pipeline or landmarks")
+            raise P3POError(
+                f"unknown --policy.keypoints_source={self.keypoints_source}: use pipeline or landmarks"
+            )
         for name in ("n_obs_steps", "chunk_size", "n_action_steps", "n_layers", "n_heads"):
             if getattr(self, name) < 1:
                 raise P3POError(f"--policy.{name}={getattr(self, name)} must be at least 1")
@@ -100,7 +102,9 @@ class P3POConfig(PreTrainedConfig):
                 "--policy.temporal_ensemble_coeff=null to execute chunks"
             )
         if self.dim_model % self.n_heads:
-            raise P3POError(f"--policy.dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}")
+            raise P3POError(
+                f"--policy.dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}"
+            )
 
     # ---- features ----------------------------------------------------------------------------
     @property
@@ -129,13 +133,17 @@ class P3POConfig(PreTrainedConfig):
         if self.use_state:
             if OBS_STATE not in features:
                 raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
-            inputs[OBS_STATE] = PolicyFeature(type=FeatureType.STATE, shape=tuple(features[OBS_STATE]["shape"]))
+            inputs[OBS_STATE] = PolicyFeature(
+                type=FeatureType.STATE, shape=tuple(features[OBS_STATE]["shape"])
+            )
         self.input_features = inputs
         self.validate_features()
 
     def validate_features(self) -> None:
         if not self.input_features or OBS_KEYPOINTS not in self.input_features:
-            raise P3POError(f"p3po needs {OBS_KEYPOINTS} among its inputs: run `lerobot-p3po propagate` first")
+            raise P3POError(
+                f"p3po needs {OBS_KEYPOINTS} among its inputs: run `lerobot-p3po propagate` first"
+            )
         extra = set(self.input_features) - {OBS_KEYPOINTS, OBS_STATE}
         for key in extra:  # only the points (+ state) are inputs of this policy
             self.input_features.pop(key)

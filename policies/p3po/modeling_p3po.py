@@ -12,29 +12,30 @@ Keypoints are normalised inside the model (buffers saved with the weights), so d
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 
 import numpy as np
 import torch
-import torch.nn.functional as F  # noqa: N812
-from torch import Tensor, nn
-
+import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
+from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
+from torch import Tensor, nn
 
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
 
 OBS_DEPTH = "observation.depth"
 OBS_INTRINSICS, OBS_EXTRINSICS = "observation.camera_intrinsics", "observation.camera_extrinsics"
 OBS_LANDMARKS_PX, OBS_LANDMARKS_VISIBLE = "observation.landmarks_px", "observation.landmarks_visible"
+_TORCH_DEFAULT_THREADS = torch.get_num_threads()  # one per physical core, before anyone changes it
 MIN_STD = 1e-3  # a coordinate that barely moves in the data is not blown up by online noise
 
 
 # ---- the network (nanoGPT-style) ---------------------------------------------------------------
 def mlp(dims: list[int]) -> nn.Sequential:
     layers = []
-    for i, (a, b) in enumerate(zip(dims[:-1], dims[1:], strict=True)):
+    for i, (a, b) in enumerate(itertools.pairwise(dims)):
         layers.append(nn.Linear(a, b))
         if i < len(dims) - 2:
             layers.append(nn.ReLU())
@@ -48,13 +49,15 @@ class CausalSelfAttention(nn.Module):
         self.n_heads, self.dropout = n_heads, dropout
         self.resid_drop = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, last_only: bool = False) -> Tensor:
         b, t, c = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.n_heads, c // self.n_heads).permute(2, 0, 3, 1, 4)
+        if last_only:  # deployment: only the newest step's output is read (it sees every step)
+            q = q[:, :, -1:]
         y = F.scaled_dot_product_attention(
-            q, k, v, dropout_p=self.dropout if self.training else 0.0, is_causal=True
+            q, k, v, dropout_p=self.dropout if self.training else 0.0, is_causal=not last_only
         )
-        return self.resid_drop(self.proj(y.transpose(1, 2).reshape(b, t, c)))
+        return self.resid_drop(self.proj(y.transpose(1, 2).reshape(b, q.shape[2], c)))
 
 
 class Block(nn.Module):
@@ -62,10 +65,12 @@ class Block(nn.Module):
         super().__init__()
         self.ln1, self.ln2 = nn.LayerNorm(width), nn.LayerNorm(width)
         self.attn = CausalSelfAttention(width, n_heads, dropout)
-        self.mlp = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width), nn.Dropout(dropout))
+        self.mlp = nn.Sequential(
+            nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width), nn.Dropout(dropout)
+        )
 
-    def forward(self, x: Tensor) -> Tensor:
-        x = x + self.attn(self.ln1(x))
+    def forward(self, x: Tensor, last_only: bool = False) -> Tensor:
+        x = (x[:, -1:] if last_only else x) + self.attn(self.ln1(x), last_only)
         return x + self.mlp(self.ln2(x))
 
 
@@ -79,7 +84,7 @@ class PointPolicyNet(nn.Module):
         self.action_token = nn.Parameter(torch.zeros(w))
         self.pos_emb = nn.Parameter(torch.zeros(cfg.n_obs_steps, w))
         self.drop = nn.Dropout(cfg.dropout)
-        self.blocks = nn.Sequential(*[Block(w, cfg.n_heads, cfg.dropout) for _ in range(cfg.n_layers)])
+        self.blocks = nn.ModuleList([Block(w, cfg.n_heads, cfg.dropout) for _ in range(cfg.n_layers)])
         self.ln_f = nn.LayerNorm(w)
         self.head = mlp([w, cfg.head_hidden_dim, cfg.head_hidden_dim, action_dim * cfg.chunk_size])
         nn.init.normal_(self.action_token, std=0.02)
@@ -88,10 +93,13 @@ class PointPolicyNet(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.act(self.attend(self.encoder(x)))
 
-    def attend(self, e: Tensor) -> Tensor:
-        """(B, T, w) encoded steps -> (B, T, w): each step with its action token, seeing steps <= t."""
+    def attend(self, e: Tensor, last_only: bool = False) -> Tensor:
+        """(B, T, w) encoded steps -> (B, T, w) (or (B, 1, w), the newest step): each step with its
+        action token, seeing steps <= t."""
         h = self.drop(e + self.action_token + self.pos_emb[-e.shape[1] :])
-        return self.ln_f(self.blocks(h))
+        for i, block in enumerate(self.blocks):
+            h = block(h, last_only and i == len(self.blocks) - 1)
+        return self.ln_f(h)
 
     def act(self, h: Tensor) -> Tensor:
         """(..., w) -> (..., chunk, A)."""
@@ -137,7 +145,9 @@ def _landmark_indices(annotation) -> list[int]:
         )
     unknown = [n for n in annotation.landmarks if n not in LANDMARK_NAMES]
     if unknown:
-        raise P3POError(f"unknown landmarks {unknown} in the annotation: use names of {', '.join(LANDMARK_NAMES)}")
+        raise P3POError(
+            f"unknown landmarks {unknown} in the annotation: use names of {', '.join(LANDMARK_NAMES)}"
+        )
     return [LANDMARK_NAMES.index(n) for n in annotation.landmarks]
 
 
@@ -191,7 +201,9 @@ class P3POPolicy(PreTrainedPolicy):
             self.kp_mean.copy_(torch.as_tensor(np.asarray(stats["mean"]), dtype=torch.float32).reshape(k3))
             self.kp_std.copy_(torch.as_tensor(np.asarray(stats["std"]), dtype=torch.float32).reshape(k3))
         self._pair_i, self._pair_j = torch.triu_indices(k, k, offset=1)
-        self._default_threads = torch.get_num_threads()
+        # 0 = auto: all cores but one, left to the data loader's workers (or the sim at deployment);
+        # OpenMP threads that compete with busy processes for a core wait on each other at every op.
+        self._auto_threads = max(1, _TORCH_DEFAULT_THREADS - 1)
         self.reset()
 
     def get_optim_params(self) -> dict:
@@ -224,7 +236,7 @@ class P3POPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if OBS_KEYPOINTS not in batch:
             raise P3POError(f"the batch has no {OBS_KEYPOINTS}: run `lerobot-p3po propagate` on the dataset")
-        self._set_threads(self.config.train_threads or self._default_threads)
+        self._set_threads(self.config.train_threads or self._auto_threads)
         x = self.point_features(batch[OBS_KEYPOINTS], batch.get(OBS_STATE))  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
         c = self.config.chunk_size
@@ -288,9 +300,13 @@ class P3POPolicy(PreTrainedPolicy):
                 "use --env.render_depth=true"
             )
         if lifts and OBS_INTRINSICS not in batch:
-            raise P3POError("the policy lifts keypoints to 3D but the env gives no observation.camera_intrinsics")
+            raise P3POError(
+                "the policy lifts keypoints to 3D but the env gives no observation.camera_intrinsics"
+            )
         if lifts and settings.frame == "world" and OBS_EXTRINSICS not in batch:
-            raise P3POError("the policy's keypoints are in the world frame but the env gives no camera_extrinsics")
+            raise P3POError(
+                "the policy's keypoints are in the world frame but the env gives no camera_extrinsics"
+            )
 
         def arr(key, i, shape=None):
             if key not in batch:
@@ -303,7 +319,9 @@ class P3POPolicy(PreTrainedPolicy):
             k, t, depth = arr(OBS_INTRINSICS, i, (3, 3)), arr(OBS_EXTRINSICS, i, (4, 4)), arr(OBS_DEPTH, i)
             if self.config.keypoints_source == "landmarks":
                 if OBS_LANDMARKS_PX not in batch:
-                    raise P3POError("--policy.keypoints_source=landmarks needs an env with landmarks (--env.type=xarm)")
+                    raise P3POError(
+                        "--policy.keypoints_source=landmarks needs an env with landmarks (--env.type=xarm)"
+                    )
                 p3 = tracker(arr(OBS_LANDMARKS_PX, i), depth, k, t)
             else:
                 rgb = (batch[OBS_IMAGE][i].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8)
@@ -326,9 +344,9 @@ class P3POPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Observes this step; returns the chunk (B, chunk, A) predicted at the newest history position."""
         self.eval()
-        self._set_threads(self.config.inference_threads)
+        self._set_threads(self.config.inference_threads or self._auto_threads)
         self._observe(batch)
-        return self.model.act(self.model.attend(self._history)[:, -1])
+        return self.model.act(self.model.attend(self._history, last_only=True)[:, -1])
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -337,5 +355,7 @@ class P3POPolicy(PreTrainedPolicy):
         if self._queue:
             self._observe(batch)  # the history advances on every step, also between model calls
         else:
-            self._queue.extend(self.predict_action_chunk(batch)[:, : self.config.n_action_steps].transpose(0, 1))
+            self._queue.extend(
+                self.predict_action_chunk(batch)[:, : self.config.n_action_steps].transpose(0, 1)
+            )
         return self._queue.popleft()

@@ -7,7 +7,6 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-
 from lerobot.processor import (
     NormalizerProcessorStep,
     PolicyAction,
@@ -15,7 +14,6 @@ from lerobot.processor import (
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
 )
-
 from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
 
 
@@ -27,8 +25,12 @@ def make_p3po_pre_post_processors(
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
     s = make_default_policy_processor_steps(config, dataset_stats)
-    features = {k: v for k, v in {**config.input_features, **config.output_features}.items() if k != OBS_KEYPOINTS}
-    normalize = NormalizerProcessorStep(features=features, norm_map=config.normalization_mapping, stats=dataset_stats)
+    features = {
+        k: v for k, v in {**config.input_features, **config.output_features}.items() if k != OBS_KEYPOINTS
+    }
+    normalize = NormalizerProcessorStep(
+        features=features, norm_map=config.normalization_mapping, stats=dataset_stats
+    )
     return make_policy_processor_pipelines(
         input_steps=[s.rename_observations, s.add_batch_dim, s.to_device, normalize],
         output_steps=[s.unnormalize, s.to_cpu],
