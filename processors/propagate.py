@@ -1,0 +1,387 @@
+"""`lerobot-p3po propagate`: one annotation -> keypoint columns on every frame of a dataset (paper §IV-A).
+
+    lerobot-p3po propagate --dataset.repo_id=SRC --dataset.root=SRC_DIR --annotation=ann.json \
+        --output.repo_id=DST --output.root=DST_DIR [--correspondence=classical|dift|dinov2] \
+        [--tracker=classical|cotracker] [--depth=dataset|depth_anything|none] [--frame=camera|world] \
+        [--output.points_only=false] [--push_to_hub=false]
+
+Per episode, the KeypointPipeline runs semantic correspondence on the first frame and the online
+tracker on every later frame (as at deployment), then lifts the points to 3D with depth and the
+camera intrinsics. A NEW dataset is written (the source is only read) with
+
+  observation.keypoints          float32 (K*3,)  names <label>.x/.y/.z, metres, camera frame
+                                                 (or world frame with --frame=world)
+  observation.keypoints_2d       float32 (K*2,)  names <label>.u/.v, pixels
+  observation.keypoints_visible  float32 (K,)    1 where the point is visible
+
+their statistics in meta/stats.json, the annotation (`info["p3po_annotation"]`, reference image
+included) and the pipeline settings (`info["p3po_pipeline"]`) in the `info` of
+`observation.keypoints`, and a dataset card (README.md). `--output.points_only=true` drops the
+video/image columns, so training a point policy never decodes video.
+
+Each finished episode is cached under `<output.root>.partial/episodes/`; an interrupted run
+resumes from there when re-run with the same flags, and the final dataset appears at
+`<output.root>` only when complete. The same input gives the same output.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import draccus
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.backends.options import CoTrackerOptions, DepthAnythingOptions, DINOv2Options, DIFTOptions
+from lerobot_p3po.errors import P3POError
+from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings
+
+log = logging.getLogger("lerobot_p3po.propagate")
+
+KEYPOINTS = "observation.keypoints"
+KEYPOINTS_2D = "observation.keypoints_2d"
+KEYPOINTS_VISIBLE = "observation.keypoints_visible"
+PARTIAL_SUFFIX = ".partial"
+
+
+@dataclass
+class SourceDatasetConfig:
+    repo_id: str = ""  # the source dataset (read only)
+    root: str | None = None  # its local folder
+
+
+@dataclass
+class OutputDatasetConfig:
+    repo_id: str = ""  # the new keypoint dataset
+    root: str | None = None  # where to write it; must not exist
+    points_only: bool = False  # drop video/image columns (fast point-policy training)
+
+
+@dataclass
+class PropagateConfig:
+    dataset: SourceDatasetConfig = field(default_factory=SourceDatasetConfig)
+    annotation: str = ""  # annotation JSON from `lerobot-p3po annotate` (its PNG beside it)
+    output: OutputDatasetConfig = field(default_factory=OutputDatasetConfig)
+    correspondence: str = "classical"  # classical | dift | dinov2
+    tracker: str = "classical"  # classical | cotracker
+    depth: str = "dataset"  # dataset (the recorded depth) | depth_anything | none (2D, z = 0)
+    frame: str = "camera"  # camera | world (world needs camera_extrinsics)
+    camera: str | None = None  # image key; default: the annotation's camera
+    depth_key: str = "observation.depth"  # depth key for --depth=dataset
+    depth_window: int = 2  # lifting reads the median valid depth in a (2w+1)^2 window
+    dift: DIFTOptions = field(default_factory=DIFTOptions)
+    dinov2: DINOv2Options = field(default_factory=DINOv2Options)
+    depth_anything: DepthAnythingOptions = field(default_factory=DepthAnythingOptions)
+    cotracker: CoTrackerOptions = field(default_factory=CoTrackerOptions)
+    push_to_hub: bool = False  # upload the result with LeRobot's own push_to_hub
+    private: bool = False  # with --push_to_hub: a private Hub repo
+
+
+# ---- inputs --------------------------------------------------------------------------------------
+def pipeline_settings(cfg: PropagateConfig) -> PipelineSettings:
+    options = {}
+    for name in (cfg.correspondence, cfg.tracker, cfg.depth):
+        opts = getattr(cfg, name, None)
+        if opts is not None and hasattr(opts, "__dataclass_fields__"):
+            options[name] = asdict(opts)
+    return PipelineSettings(
+        correspondence=cfg.correspondence, tracker=cfg.tracker, depth=cfg.depth, frame=cfg.frame,
+        depth_window=cfg.depth_window, options=options,
+    ).validate()
+
+
+def _read_info(root: Path) -> dict:
+    path = root / "meta" / "info.json"
+    if not path.is_file():
+        raise P3POError(f"{root} is not a LeRobot dataset (no meta/info.json): check --dataset.root")
+    return json.loads(path.read_text())
+
+
+def check_inputs(cfg: PropagateConfig) -> tuple[Path, Path, dict, Annotation, PipelineSettings, str]:
+    if not cfg.dataset.root:
+        raise P3POError("pass --dataset.root=SRC_DIR (the dataset to propagate the points onto)")
+    if not cfg.output.root:
+        raise P3POError("pass --output.root=DST_DIR (a new folder for the keypoint dataset)")
+    if not cfg.annotation:
+        raise P3POError("pass --annotation=FILE (made with `lerobot-p3po annotate`)")
+    src, dst = Path(cfg.dataset.root).resolve(), Path(cfg.output.root).resolve()
+    info = _read_info(src)
+    if dst == src or src in dst.parents:
+        raise P3POError(f"--output.root={dst} is inside the source dataset: write the keypoints elsewhere")
+    if dst.exists():
+        raise P3POError(f"{dst} already exists: choose another --output.root or delete it")
+    settings = pipeline_settings(cfg)
+    ann = Annotation.load(cfg.annotation)
+    if ann.image is None:
+        raise P3POError(f"{cfg.annotation} has no reference image: re-save it with `lerobot-p3po annotate`")
+    feats = info["features"]
+    camera = cfg.camera or ann.camera
+    if camera not in feats or feats[camera]["dtype"] not in ("video", "image"):
+        cams = [k for k, f in feats.items() if f["dtype"] in ("video", "image")]
+        raise P3POError(f"the dataset has no camera '{camera}' (cameras: {cams or 'none'}): pass --camera=KEY")
+    shape = feats[camera]["shape"]
+    ann.check_image_size(shape[0], shape[1], what=f"the dataset's {camera}")
+    cam_info = feats[camera].get("info") or {}
+    if settings.depth == "dataset" and cfg.depth_key not in feats:
+        raise P3POError(
+            f"--depth=dataset but the dataset has no depth column '{cfg.depth_key}': "
+            "use --depth=depth_anything or --depth=none (or --depth_key=KEY)"
+        )
+    if settings.depth != "none" and "camera_intrinsics" not in cam_info:
+        raise P3POError(
+            f"lifting to 3D needs camera intrinsics, but {camera}'s info has no 'camera_intrinsics': "
+            "add them to the feature's info or use --depth=none"
+        )
+    if settings.frame == "world" and "camera_extrinsics" not in cam_info:
+        raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
+    return src, dst, info, ann, settings, camera
+
+
+def run_key(ann: Annotation, settings: PipelineSettings, camera: str, src_info: dict) -> str:
+    """What must match for cached episodes to be reused."""
+    blob = json.dumps(
+        {"annotation": ann.to_dict(with_image=True) | {"created": ""}, "settings": asdict(settings),
+         "camera": camera, "frames": src_info.get("total_frames"), "episodes": src_info.get("total_episodes")},
+        sort_keys=True,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# ---- frames --------------------------------------------------------------------------------------
+def episode_frames(ds, ep: int, camera: str, depth_key: str | None):
+    """All RGB frames (T, H, W, 3) uint8 and depth (T, H, W) metres (or None) of one episode,
+    decoded in one pass per video."""
+    import torch
+
+    meta = ds.meta
+    row = meta.episodes[ep]
+    lo, hi = int(row["dataset_from_index"]), int(row["dataset_to_index"])
+
+    def decode(key: str, is_depth: bool):
+        from lerobot.datasets.video_utils import decode_video_frames
+
+        stamps = _timestamps(ds, lo, hi)
+        t0 = row[f"videos/{key}/from_timestamp"]
+        path = ds.root / meta.get_video_file_path(ep, key)
+        out = decode_video_frames(path, [t0 + t for t in stamps], ds.tolerance_s, getattr(ds, "_video_backend", None),
+                                  return_uint8=not is_depth, is_depth=is_depth)
+        return out
+
+    if camera in meta.video_keys:
+        rgb = decode(camera, False)
+        rgb = rgb.permute(0, 2, 3, 1).numpy() if isinstance(rgb, torch.Tensor) else np.asarray(rgb)
+        if rgb.dtype != np.uint8:
+            rgb = (rgb * 255).round().clip(0, 255).astype(np.uint8)
+    else:
+        rgb = np.stack([_item_image(ds[i][camera]) for i in range(lo, hi)])
+    depth = None
+    if depth_key is not None:
+        if depth_key in meta.video_keys:
+            from lerobot.configs.video import DepthEncoderConfig
+            from lerobot.datasets.depth_utils import dequantize_depth
+
+            enc = DepthEncoderConfig.from_video_info(meta.features[depth_key].get("info"))
+            q = decode(depth_key, True)
+            d = dequantize_depth(q, depth_min=enc.depth_min, depth_max=enc.depth_max, shift=enc.shift,
+                                 use_log=enc.use_log, output_unit="m")
+            d = d.numpy() if isinstance(d, torch.Tensor) else np.asarray(d)
+        else:
+            d = np.stack([np.asarray(ds[i][depth_key], np.float32) for i in range(lo, hi)])
+            unit = (meta.features[depth_key].get("info") or {}).get("depth_unit", "m")
+            if unit == "mm" or ds.depth_output_unit == "mm":
+                d = d / 1000.0
+        depth = d.reshape(len(rgb), *rgb.shape[1:3]).astype(np.float32)
+    return rgb, depth
+
+
+def _timestamps(ds, lo: int, hi: int) -> list[float]:
+    return [float(t) for t in np.asarray(ds.hf_dataset.select(range(lo, hi)).with_format("numpy")["timestamp"])]
+
+
+def _item_image(img) -> np.ndarray:
+    a = img.numpy() if hasattr(img, "numpy") else np.asarray(img)
+    if a.ndim == 3 and a.shape[0] in (1, 3):
+        a = a.transpose(1, 2, 0)
+    return (a * 255).round().clip(0, 255).astype(np.uint8) if a.dtype != np.uint8 else a
+
+
+# ---- propagation ---------------------------------------------------------------------------------
+def propagate_episode(pipe: KeypointPipeline, rgb, depth, intrinsics, extrinsics) -> dict[str, np.ndarray]:
+    pipe.reset()
+    k3, k2, vis = [], [], []
+    for t in range(len(rgb)):
+        fr = pipe(rgb[t], None if depth is None else depth[t], intrinsics, extrinsics)
+        k3.append(fr.points_3d)
+        k2.append(fr.points_2d)
+        vis.append(fr.visible)
+    return {"keypoints": np.stack(k3).astype(np.float32), "keypoints_2d": np.stack(k2).astype(np.float32),
+            "visible": np.stack(vis).astype(np.float32)}
+
+
+def keypoint_features(ann: Annotation, settings: PipelineSettings, camera: str) -> dict[str, dict]:
+    labels = ann.labels
+    unit = "pixels (u, v); z = 0 (--depth=none)" if settings.depth == "none" else f"metres, {settings.frame} frame"
+    return {
+        KEYPOINTS: {
+            "dtype": "float32", "shape": (3 * len(labels),), "names": [f"{l}.{c}" for l in labels for c in "xyz"],
+            "info": {
+                "p3po_annotation": ann.to_dict(with_image=True),
+                "p3po_pipeline": asdict(settings),
+                "camera": camera,
+                "unit": unit,
+                "frame": settings.frame,
+            },
+        },
+        KEYPOINTS_2D: {"dtype": "float32", "shape": (2 * len(labels),),
+                       "names": [f"{l}.{c}" for l in labels for c in "uv"]},
+        KEYPOINTS_VISIBLE: {"dtype": "float32", "shape": (len(labels),), "names": list(labels)},
+    }
+
+
+def _row_order(root: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(episode_index, frame_index) of every row, in the order dataset_tools copies them."""
+    import pyarrow.parquet as pq
+
+    eps, frames = [], []
+    for f in sorted((root / "data").glob("*/*.parquet")):
+        t = pq.read_table(f, columns=["episode_index", "frame_index"])
+        eps.append(t.column("episode_index").to_numpy())
+        frames.append(t.column("frame_index").to_numpy())
+    return np.concatenate(eps), np.concatenate(frames)
+
+
+def write_card(root: Path, cfg: PropagateConfig, ann: Annotation, settings: PipelineSettings, info: dict,
+               src_repo: str) -> None:
+    labels = ", ".join(f"`{l}`" for l in ann.labels)
+    text = f"""---
+license: apache-2.0
+task_categories:
+- robotics
+tags:
+- LeRobot
+- p3po
+- keypoints
+configs:
+- config_name: default
+  data_files: data/*/*.parquet
+---
+
+# {cfg.output.repo_id}
+
+Keypoint-augmented copy of `{src_repo}` made by `lerobot-p3po propagate` (P3-PO, "Prescriptive
+Point Priors for Robot Policies"): {ann.num_points} points ({labels}) clicked once on episode
+{ann.episode}, frame {ann.frame} of `{ann.source_repo_id or src_repo}`, propagated to every frame.
+
+| column | shape | content |
+|---|---|---|
+| `{KEYPOINTS}` | ({3 * ann.num_points},) | 3D points, {"metres in the " + settings.frame + " frame" if settings.depth != "none" else "pixels, z = 0"} |
+| `{KEYPOINTS_2D}` | ({2 * ann.num_points},) | pixels (u, v), OpenCV convention |
+| `{KEYPOINTS_VISIBLE}` | ({ann.num_points},) | 1 = visible, 0 = occluded or lost |
+
+- correspondence: `{settings.correspondence}`, tracking: `{settings.tracker}` (online, one frame per
+  step), depth: `{settings.depth}`, frame: `{settings.frame}`.
+- The annotation (with its reference image, PNG base64) is in `meta/info.json` under
+  `features["{KEYPOINTS}"]["info"]["p3po_annotation"]`, the pipeline settings under `["p3po_pipeline"]`.
+- {"Points only: video/image columns of the source were dropped." if cfg.output.points_only else
+   "All columns of the source are kept."}
+- {info.get("total_episodes")} episodes, {info.get("total_frames")} frames, {info.get("fps")} fps.
+
+Train a point policy: `lerobot-train --dataset.repo_id={cfg.output.repo_id} --policy.type=p3po`.
+"""
+    (root / "README.md").write_text(text)
+
+
+def propagate(cfg: PropagateConfig) -> Path:
+    from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
+    from lerobot.datasets.dataset_tools import modify_features
+    from lerobot.datasets.io_utils import load_stats, write_stats
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    src, dst, info, ann, settings, camera = check_inputs(cfg)
+    partial = dst.with_name(dst.name + PARTIAL_SUFFIX)
+    cache = partial / "episodes"
+    key = run_key(ann, settings, camera, info)
+    key_file = partial / "run_key.txt"
+    if partial.exists():
+        if not key_file.is_file() or key_file.read_text().strip() != key:
+            raise P3POError(
+                f"{partial} holds an interrupted run with other inputs or flags: delete it, or re-run with "
+                "the same flags to resume"
+            )
+        log.info("resuming from %s", partial)
+    cache.mkdir(parents=True, exist_ok=True)
+    key_file.write_text(key + "\n")
+
+    src_repo = cfg.dataset.repo_id or f"local/{src.name}"
+    ds = LeRobotDataset(src_repo, root=src)
+    cam_info = info["features"][camera].get("info") or {}
+    k = np.asarray(cam_info["camera_intrinsics"], np.float64).reshape(3, 3) if "camera_intrinsics" in cam_info else None
+    t = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4) if "camera_extrinsics" in cam_info else None
+    depth_key = cfg.depth_key if settings.depth == "dataset" else None
+
+    pipe = None
+    episodes = list(range(ds.meta.total_episodes))
+    for ep in tqdm(episodes, desc="propagating", unit="ep"):
+        out = cache / f"episode_{ep:06d}.npz"
+        if out.is_file():
+            continue
+        if pipe is None:
+            pipe = KeypointPipeline(ann, settings)
+        rgb, depth = episode_frames(ds, ep, camera, depth_key)
+        res = propagate_episode(pipe, rgb, depth, k, t)
+        tmp = out.with_name(out.stem + ".tmp.npz")
+        np.savez(tmp, **res)
+        tmp.replace(out)
+
+    # Assemble: the cached episodes as columns, in the source's row order.
+    eps, frames = _row_order(src)
+    per_ep = {ep: dict(np.load(cache / f"episode_{ep:06d}.npz")) for ep in episodes}
+    for ep, r in per_ep.items():
+        n = int((eps == ep).sum())
+        if len(r["keypoints"]) != n:
+            raise P3POError(f"cached episode {ep} has {len(r['keypoints'])} frames, the dataset {n}: delete {partial}")
+    cols = {name: np.stack([per_ep[e][name][f] for e, f in zip(eps, frames, strict=True)])
+            for name in ("keypoints", "keypoints_2d", "visible")}
+    feats = keypoint_features(ann, settings, camera)
+    values = {KEYPOINTS: cols["keypoints"].reshape(len(eps), -1), KEYPOINTS_2D: cols["keypoints_2d"].reshape(len(eps), -1),
+              KEYPOINTS_VISIBLE: cols["visible"].reshape(len(eps), -1)}
+    remove = None
+    if cfg.output.points_only:
+        remove = [n for n, f in info["features"].items() if f["dtype"] in ("video", "image")] or None
+    assembled = partial / "dataset"
+    if assembled.exists():
+        shutil.rmtree(assembled)
+    logging.getLogger("lerobot").setLevel(logging.WARNING)
+    new = modify_features(ds, add_features={n: (values[n], feats[n]) for n in feats}, remove_features=remove,
+                          output_dir=assembled, repo_id=cfg.output.repo_id or f"local/{dst.name}")
+    del new
+
+    # Statistics of the new columns (dataset_tools copies the source's, computes none for new ones).
+    ep_stats = []
+    for ep in episodes:
+        sel = eps == ep
+        ep_stats.append(compute_episode_stats({n: values[n][sel] for n in feats}, feats))
+    stats = load_stats(assembled) or {}
+    stats.update(aggregate_stats(ep_stats))
+    write_stats(stats, assembled)
+    write_card(assembled, cfg, ann, settings, json.loads((assembled / "meta" / "info.json").read_text()), src_repo)
+    assembled.rename(dst)
+    shutil.rmtree(partial)
+    print(f"propagated {ann.num_points} points over {len(episodes)} episodes -> {dst}")
+    if cfg.push_to_hub:
+        out_ds = LeRobotDataset(cfg.output.repo_id, root=dst)
+        out_ds.push_to_hub(private=cfg.private, tags=["p3po", "keypoints"])
+    return dst
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    cfg = draccus.parse(PropagateConfig, args=argv)
+    propagate(cfg)
+    return 0
