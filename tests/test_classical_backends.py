@@ -1,0 +1,99 @@
+"""The classical correspondence and tracker on real renders of the xArm scene, scored against the
+sim's projected landmarks. Short rollouts (the expert's first frames) keep this to seconds."""
+
+import numpy as np
+import pytest
+
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.backends.classical_correspondence import ClassicalCorrespondence, group_points
+from lerobot_p3po.backends.classical_tracker import ClassicalTracker
+from lerobot_p3po.env.expert import run_expert_episode
+from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv
+
+# Every landmark a person can click on the first frame (the right fingertip is always hidden).
+NAMES = [n for n in LANDMARK_NAMES if n != "right_fingertip"]
+SEL = [LANDMARK_NAMES.index(n) for n in NAMES]
+STEPS = 70  # approach: the gripper travels above the cube
+
+
+def rollout(seed: int, steps: int = STEPS, **variant) -> dict[str, np.ndarray]:
+    env = XarmLiftEnv(**variant)
+    frames: dict[str, list] = {"rgb": [], "lm": [], "vis": []}
+
+    def keep(obs, _action):
+        frames["rgb"].append(obs["pixels"])
+        frames["lm"].append(obs["landmarks_px"].reshape(-1, 2)[SEL])
+        frames["vis"].append(obs["landmarks_visible"][SEL] > 0.5)
+
+    try:
+        run_expert_episode(env, seed, steps, keep)
+    finally:
+        env.close()
+    return {k: np.stack(v) for k, v in frames.items()}
+
+
+@pytest.fixture(scope="module")
+def reference() -> Annotation:
+    ep = rollout(0, steps=1)
+    return Annotation(points=ep["lm"][0].tolist(), labels=list(NAMES), image_size=[224, 224],
+                      landmarks=list(NAMES), image=ep["rgb"][0])
+
+
+@pytest.fixture(scope="module")
+def in_domain() -> dict:
+    return rollout(1)
+
+
+def test_points_group_into_cube_and_gripper(reference):
+    groups = group_points(reference.points_array, (224, 224))
+    assert sorted(map(sorted, (g.tolist() for g in groups))) == [[0, 1, 2, 3, 4], [5, 6]]
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [{}, {"cube_rgba": [0.6, 0.2, 0.8, 1.0]}, {"cube_half_size": 0.028}, {"num_distractors": 2}],
+    ids=["in_domain", "new_colour", "small_cube", "distractors"],
+)
+def test_correspondence_first_frame(reference, variant):
+    corr = ClassicalCorrespondence(reference)
+    for seed in (3, 4):
+        ep = rollout(seed, steps=1, **variant)
+        err = np.linalg.norm(corr(ep["rgb"][0]) - ep["lm"][0], axis=1)
+        cube, gripper = err[:5], err[5:]
+        assert np.median(cube) < 2.0 and cube.max() < 4.5, (variant, err.round(2))
+        assert gripper.max() < 4.0, (variant, err.round(2))
+
+
+def test_tracker_follows_the_episode(reference, in_domain):
+    ep = in_domain
+    corr = ClassicalCorrespondence(reference)
+    tracker = ClassicalTracker(reference)
+    pts = corr(ep["rgb"][0])
+    assert tracker.init(ep["rgb"][0], pts).all()
+    track = [pts]
+    for img in ep["rgb"][1:]:
+        p, v = tracker.track(img)
+        assert p.shape == (len(NAMES), 2) and v.shape == (len(NAMES),) and v.dtype == bool
+        track.append(p)
+    err = np.linalg.norm(np.stack(track) - ep["lm"], axis=-1)[ep["vis"]]
+    assert np.median(err) < 2.0, np.median(err)
+    assert (err < 5).mean() > 0.95, (err < 5).mean()
+
+
+def test_tracker_holds_points_when_the_object_vanishes(reference, in_domain):
+    ep = in_domain
+    tracker = ClassicalTracker(reference)
+    tracker.init(ep["rgb"][0], ep["lm"][0])
+    tracker.track(ep["rgb"][1])
+    blank = np.full_like(ep["rgb"][0], 128)  # everything gone: no point may jump
+    before = tracker.points.copy()
+    p, v = tracker.track(blank)
+    assert not v.any()
+    assert np.abs(p - before).max() < 3.5
+
+
+def test_options_are_checked(reference):
+    with pytest.raises(ValueError, match="unknown classical backend option"):
+        ClassicalCorrespondence(reference, bogus=1)
+    ClassicalCorrespondence(reference, search_px=4)  # a tracker option: ignored by the correspondence
+    ClassicalTracker(reference, num_scales=9)
