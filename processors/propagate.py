@@ -138,8 +138,15 @@ def check_inputs(cfg: PropagateConfig) -> tuple[Path, Path, dict, Annotation, Pi
             f"lifting to 3D needs camera intrinsics, but {camera}'s info has no 'camera_intrinsics': "
             "add them to the feature's info or use --depth=none"
         )
-    if settings.frame == "world" and "camera_extrinsics" not in cam_info:
-        raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
+    if settings.frame == "world":
+        if "camera_extrinsics" not in cam_info:
+            raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
+        r = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4)[:3, :3]
+        if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
+            raise P3POError(
+                f"{camera}'s camera_extrinsics is not a rigid world_from_camera transform (rotation "
+                f"{r.round(3).tolist()}): fix the recording's calibration or use --frame=camera"
+            )
     return src, dst, info, ann, settings, camera
 
 
