@@ -1,0 +1,205 @@
+"""Keypoint quality of the propagation backends on the xArm sim, scored against projected landmarks.
+
+    MUJOCO_GL=egl python benchmarks/keypoint_quality.py [--episodes 30 --variant_episodes 10] \
+        [--correspondence classical --tracker classical] [--cache outputs/bench/keypoint_rollouts] \
+        [--json outputs/bench/keypoint_quality.json]
+
+One annotation, from the ground truth of frame 0 of the seed-0 in-domain episode (every landmark a
+person can click: the right fingertip is always hidden), is propagated by the KeypointPipeline
+(correspondence on frame 0, online tracking after, depth from the sim for lifting and occlusion)
+onto expert episodes of:
+  in_domain    the annotated scene (other seeds)
+  new_colour   a purple cube (the annotation saw a teal one)
+  small_cube   cube half-size 2.8 cm (annotated: 3.5 cm)
+  distractors  two extra cubes of other colours near the cube
+Metrics are score-keypoints' own (lerobot_p3po.score.metrics): on frames where the landmark is
+visible, median / p90 px and the shares within 3 and 5 px; TAP-Vid delta_avg, occlusion accuracy
+and average Jaccard; the first frame (correspondence only) apart. Speeds: correspondence seconds
+per episode, tracker frames per second (tracker calls only; no rendering or decoding), pipeline
+frames per second (tracking + lifting + occlusion).
+
+Rollouts are rendered once into --cache (the same frames the recorder writes, before video
+compression) and reused by later runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from lerobot_p3po.annotation import Annotation  # noqa: E402
+from lerobot_p3po.env.expert import run_expert_episode  # noqa: E402
+from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv  # noqa: E402
+from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings  # noqa: E402
+from lerobot_p3po.score import metrics  # noqa: E402
+
+NAMES = [n for n in LANDMARK_NAMES if n != "right_fingertip"]
+SEL = [LANDMARK_NAMES.index(n) for n in NAMES]
+VARIANTS = {
+    "in_domain": {},
+    "new_colour": {"cube_rgba": [0.6, 0.2, 0.8, 1.0]},
+    "small_cube": {"cube_half_size": 0.028},
+    "distractors": {"num_distractors": 2},
+}
+SEED0 = {"in_domain": 1000, "new_colour": 2000, "small_cube": 3000, "distractors": 4000}
+GRASP_STEPS = 40
+
+
+def rollout(variant: str, seed: int, cache: Path, max_steps: int = 300) -> dict[str, np.ndarray]:
+    path = cache / f"{variant}_{seed}.npz"
+    if path.is_file():
+        return dict(np.load(path))
+    env = XarmLiftEnv(**VARIANTS[variant])
+    fr: dict[str, list] = {"rgb": [], "depth": [], "lm": [], "vis": [], "act": []}
+
+    def keep(obs, act):
+        fr["rgb"].append(obs["pixels"])
+        fr["depth"].append(obs["depth"][..., 0].astype(np.float16))
+        fr["lm"].append(obs["landmarks_px"].reshape(-1, 2))
+        fr["vis"].append(obs["landmarks_visible"] > 0.5)
+        fr["act"].append(act)
+
+    try:
+        ok, _ = run_expert_episode(env, seed, max_steps, keep)
+        k, t = env.intrinsics, env.world_from_camera
+    finally:
+        env.close()
+    out = {key: np.stack(v) for key, v in fr.items()} | {"K": k, "T": t, "success": np.array(ok)}
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **out)
+    return out
+
+
+def phases(act: np.ndarray) -> np.ndarray:
+    closing = act[:, 3] > 0
+    since = np.cumsum(closing) * closing
+    return np.where(~closing, "approach", np.where(since <= GRASP_STEPS, "grasp", "lift"))
+
+
+def run_episode(pipe: KeypointPipeline, ep: dict) -> dict:
+    pipe.reset()
+    n = len(ep["rgb"])
+    pts, vis = np.zeros((n, len(NAMES), 2)), np.zeros((n, len(NAMES)), bool)
+    t_corr = t_track = t_pipe = 0.0
+    tracker_call = pipe.tracker.track
+    correspondence_call = pipe.correspondence
+    timing = {"track": 0.0, "corr": 0.0}
+
+    def timed_track(img):
+        t0 = time.perf_counter()
+        r = tracker_call(img)
+        timing["track"] += time.perf_counter() - t0
+        return r
+
+    def timed_corr(img):
+        t0 = time.perf_counter()
+        r = correspondence_call(img)
+        timing["corr"] += time.perf_counter() - t0
+        return r
+
+    pipe.tracker.track, pipe.correspondence = timed_track, timed_corr
+    try:
+        for t in range(n):
+            t0 = time.perf_counter()
+            f = pipe(ep["rgb"][t], ep["depth"][t].astype(np.float32), ep["K"])
+            if t > 0:
+                t_pipe += time.perf_counter() - t0
+            pts[t], vis[t] = f.points_2d, f.visible
+    finally:
+        pipe.tracker.track, pipe.correspondence = tracker_call, correspondence_call
+    t_corr, t_track = timing["corr"], timing["track"]
+    gt, gt_vis = ep["lm"][:, SEL], ep["vis"][:, SEL]
+    return {"err": np.linalg.norm(pts - gt, axis=-1), "gt_vis": gt_vis, "vis": vis, "phase": phases(ep["act"]),
+            "t_corr": t_corr, "t_track": t_track, "t_pipe": t_pipe, "frames": n}
+
+
+def summarise(results: list[dict]) -> dict:
+    err = np.concatenate([r["err"] for r in results])
+    gv = np.concatenate([r["gt_vis"] for r in results])
+    pv = np.concatenate([r["vis"] for r in results])
+    ph = np.concatenate([r["phase"] for r in results])
+    out = {"overall": metrics(err, gv, pv),
+           "first_frame": metrics(np.stack([r["err"][0] for r in results]), np.stack([r["gt_vis"][0] for r in results]),
+                                  np.stack([r["vis"][0] for r in results])),
+           "points": {n: metrics(err[:, i], gv[:, i], pv[:, i]) for i, n in enumerate(NAMES)},
+           "phases": {p: metrics(err[ph == p], gv[ph == p], pv[ph == p]) for p in ("approach", "grasp", "lift")
+                      if (ph == p).any()}}
+    frames = sum(r["frames"] - 1 for r in results)
+    out["speed"] = {
+        "correspondence_s_per_episode": float(np.mean([r["t_corr"] for r in results])),
+        "tracker_fps": frames / max(sum(r["t_track"] for r in results), 1e-9),
+        "pipeline_fps": frames / max(sum(r["t_pipe"] for r in results), 1e-9),
+    }
+    out["episodes"] = len(results)
+    return out
+
+
+def fmt(m: dict) -> str:
+    return (f"median_px={m['median_px']:.2f} p90_px={m['p90_px']:.2f} within3={m['within3']:.3f} "
+            f"within5={m['within5']:.3f} delta_avg={m['delta_avg']:.3f} oa={m['oa']:.3f} aj={m['aj']:.3f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=30, help="in-domain episodes")
+    ap.add_argument("--variant_episodes", type=int, default=10, help="episodes per out-of-domain variant")
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--correspondence", default="classical")
+    ap.add_argument("--tracker", default="classical")
+    ap.add_argument("--cache", default="outputs/bench/keypoint_rollouts")
+    ap.add_argument("--json", default="outputs/bench/keypoint_quality.json")
+    ap.add_argument("--render_only", action="store_true", help="only fill the rollout cache")
+    a = ap.parse_args(argv)
+    cache = Path(a.cache)
+    if a.render_only:
+        rollout("in_domain", 0, cache)
+        for variant in a.variants.split(","):
+            for i in range(a.episodes if variant == "in_domain" else a.variant_episodes):
+                rollout(variant, SEED0[variant] + i, cache)
+                print(f"rendered {variant} {i + 1}", flush=True)
+        return 0
+    ref = rollout("in_domain", 0, cache)
+    ann = Annotation(points=ref["lm"][0][SEL].tolist(), labels=list(NAMES), image_size=list(ref["rgb"].shape[1:3]),
+                     landmarks=list(NAMES), image=ref["rgb"][0])
+    pipe = KeypointPipeline(ann, PipelineSettings(correspondence=a.correspondence, tracker=a.tracker))
+    report = {"command": " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])]), "machine": platform.processor()
+              or platform.machine(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+              "sets": {}}
+    t_start = time.time()
+    for variant in a.variants.split(","):
+        n = a.episodes if variant == "in_domain" else a.variant_episodes
+        results = []
+        for i in range(n):
+            ep = rollout(variant, SEED0[variant] + i, cache)
+            results.append(run_episode(pipe, ep))
+            print(f"  {variant} {i + 1}/{n}: median {np.median(results[-1]['err'][results[-1]['gt_vis']]):.2f} px",
+                  flush=True)
+        s = summarise(results)
+        report["sets"][variant] = s
+        sp = s["speed"]
+        print(f"{variant} ({n} episodes): {fmt(s['overall'])}")
+        print(f"  first frame: {fmt(s['first_frame'])}")
+        for p, m in s["phases"].items():
+            print(f"  phase {p}: {fmt(m)}")
+        for p, m in s["points"].items():
+            print(f"  point {p}: {fmt(m)}")
+        print(f"  speed: correspondence {sp['correspondence_s_per_episode']:.2f} s/episode, tracker "
+              f"{sp['tracker_fps']:.0f} frames/s, pipeline {sp['pipeline_fps']:.0f} frames/s", flush=True)
+    report["wall_s"] = time.time() - t_start
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {a.json} ({report['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
