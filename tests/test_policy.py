@@ -391,21 +391,28 @@ def test_landmark_oracle_lifts_ground_truth():
         pipeline=dataclasses.asdict(PipelineSettings()),
     )
     policy = P3POPolicy(cfg).eval()
+    idx = [LANDMARK_NAMES.index(n) for n in LANDMARKS]
     env = XarmLiftEnv()
-    try:
-        obs, _ = env.reset(seed=1)
-        truth = env.landmarks_camera()[[LANDMARK_NAMES.index(n) for n in LANDMARKS]]
+    try:  # two episodes side by side, as lerobot-eval --eval.batch_size=2 batches them
+        obs = [env.reset(seed=1)[0]]
+        truth = [env.landmarks_camera()[idx]]
+        obs.append(env.reset(seed=2)[0])
+        truth.append(env.landmarks_camera()[idx])
     finally:
         env.close()
-    batch = preprocess_observation({k: v[None] for k, v in obs.items()})
-    got = policy.online_keypoints(batch).reshape(K, 3).numpy()
-    visible = obs["landmarks_visible"][[LANDMARK_NAMES.index(n) for n in LANDMARKS]] > 0
-    cube = visible & np.array([n.startswith("cube") for n in LANDMARKS])
-    assert cube.sum() == 2 and np.isfinite(got).all()
-    assert np.abs(got[cube] - truth[cube]).max() < 0.02  # metres, on the cube's faces
-    # each point lies on its landmark's camera ray (depth can read a nearer surface at a thin finger)
-    rays = got / got[:, 2:]
-    assert np.abs(rays - truth / truth[:, 2:]).max() < 0.01
+    batch = preprocess_observation({k: np.stack([o[k] for o in obs]) for k in obs[0]})
+    got = policy.online_keypoints(batch).reshape(2, K, 3).numpy()
+    assert len(policy._trackers) == 2  # one per env
+    assert np.abs(truth[0] - truth[1]).max() > 0.005  # the two scenes differ
+    for i in range(2):
+        visible = obs[i]["landmarks_visible"][idx] > 0
+        cube = visible & np.array([n.startswith("cube") for n in LANDMARKS])
+        assert cube.sum() == 2 and np.isfinite(got[i]).all()
+        assert np.abs(got[i][cube] - truth[i][cube]).max() < 0.02  # metres, on the cube's faces
+        # each point lies on its landmark's camera ray (depth can read a nearer surface at a thin finger)
+        rays = got[i] / got[i][:, 2:]
+        assert np.abs(rays - truth[i] / truth[i][:, 2:]).max() < 0.01
+    assert policy.select_action(batch).shape == (2, A)
 
 
 def test_make_policy_keeps_only_keypoints(tmp_path):

@@ -55,6 +55,8 @@ class P3POConfig(PreTrainedConfig):
     """Transformer blocks."""
     n_heads: int = 4
     """Attention heads."""
+    mlp_ratio: int = 4
+    """Hidden width of each block's MLP, in multiples of dim_model (GPT's 4; 2 trains ~30% faster)."""
     dropout: float = 0.1
     """Dropout in the transformer (embeddings, attention, residual branches)."""
     head_hidden_dim: int = 256

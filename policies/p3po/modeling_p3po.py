@@ -61,12 +61,15 @@ class CausalSelfAttention(nn.Module):
 
 
 class Block(nn.Module):
-    def __init__(self, width: int, n_heads: int, dropout: float):
+    def __init__(self, width: int, n_heads: int, dropout: float, mlp_ratio: int = 4):
         super().__init__()
         self.ln1, self.ln2 = nn.LayerNorm(width), nn.LayerNorm(width)
         self.attn = CausalSelfAttention(width, n_heads, dropout)
         self.mlp = nn.Sequential(
-            nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width), nn.Dropout(dropout)
+            nn.Linear(width, mlp_ratio * width),
+            nn.GELU(),
+            nn.Linear(mlp_ratio * width, width),
+            nn.Dropout(dropout),
         )
 
     def forward(self, x: Tensor, last_only: bool = False) -> Tensor:
@@ -84,7 +87,9 @@ class PointPolicyNet(nn.Module):
         self.action_token = nn.Parameter(torch.zeros(w))
         self.pos_emb = nn.Parameter(torch.zeros(cfg.n_obs_steps, w))
         self.drop = nn.Dropout(cfg.dropout)
-        self.blocks = nn.ModuleList([Block(w, cfg.n_heads, cfg.dropout) for _ in range(cfg.n_layers)])
+        self.blocks = nn.ModuleList(
+            [Block(w, cfg.n_heads, cfg.dropout, cfg.mlp_ratio) for _ in range(cfg.n_layers)]
+        )
         self.ln_f = nn.LayerNorm(w)
         self.head = mlp([w, cfg.head_hidden_dim, cfg.head_hidden_dim, action_dim * cfg.chunk_size])
         nn.init.normal_(self.action_token, std=0.02)
