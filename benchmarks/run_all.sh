@@ -11,7 +11,7 @@ OUT=${BENCH_OUT:-benchmarks/out}
 TRAIN_MINUTES=${TRAIN_MINUTES:-20}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
-POINTS=cube_top_center,cube_top_corner_pm,cube_top_corner_mp,left_fingertip,right_fingertip,gripper_center
+POINTS=cube_top_center,cube_top_corner_pm,cube_top_corner_mp,left_fingertip,gripper_center
 
 # 1. 30 in-domain demonstrations (seeds 0, 1, ...), their keypoints, and the image-only copy.
 [ -d "$OUT/xarm_lift" ] || $BIN/lerobot-p3po record --env.type=xarm --dataset.repo_id=local/xarm_lift \

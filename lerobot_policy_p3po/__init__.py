@@ -8,3 +8,8 @@ try:
 except ModuleNotFoundError as e:  # the policy package may be absent in a partial checkout
     if e.name and not e.name.startswith("lerobot_p3po.policies"):
         raise
+
+# Small numeric datasets (keypoints) answer training-history queries from memory (see the module).
+from lerobot_p3po import fast_queries  # noqa: E402
+
+fast_queries.install()
