@@ -299,7 +299,9 @@ class P3POPolicy(PreTrainedPolicy):
             self._trackers = trackers = self._make_trackers(b)
         settings = trackers[0].settings
         lifts = settings.depth != "none"
-        if lifts and settings.depth == "dataset" and OBS_DEPTH not in batch:
+        # the pipeline may estimate depth from the image; the oracle always reads the camera's depth
+        needs_depth = settings.depth == "dataset" or (lifts and self.config.keypoints_source == "landmarks")
+        if needs_depth and OBS_DEPTH not in batch:
             raise P3POError(
                 "the policy lifts keypoints with the camera's depth but the env gives no observation.depth: "
                 "use --env.render_depth=true"
