@@ -8,6 +8,7 @@ can redo correspondence, tracking and lifting online with no other flag.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
@@ -131,6 +132,11 @@ class P3POConfig(PreTrainedConfig):
         info = ft.get("info") or {}
         self.annotation = info.get(INFO_ANNOTATION, self.annotation)
         self.pipeline = info.get(INFO_PIPELINE, self.pipeline)
+        if self.annotation is None:
+            logging.warning(
+                f"the dataset's {OBS_KEYPOINTS} carries no {INFO_ANNOTATION}: the policy will train, but "
+                "lerobot-eval will need an annotation to find the points (re-run `lerobot-p3po propagate`)"
+            )
         inputs = {OBS_KEYPOINTS: PolicyFeature(type=FeatureType.STATE, shape=(k3,))}
         if self.use_state:
             if OBS_STATE not in features:
