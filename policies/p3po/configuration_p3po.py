@@ -20,6 +20,7 @@ from lerobot_p3po.errors import P3POError
 OBS_KEYPOINTS = "observation.keypoints"
 # Keys of the `info` dict of the observation.keypoints feature (meta/info.json), written by propagate.
 INFO_ANNOTATION, INFO_PIPELINE = "p3po_annotation", "p3po_pipeline"
+logger = logging.getLogger(__name__)
 REPRESENTATIONS = ("points", "graph")
 KEYPOINT_SOURCES = ("pipeline", "landmarks")
 
@@ -133,7 +134,7 @@ class P3POConfig(PreTrainedConfig):
         self.annotation = info.get(INFO_ANNOTATION, self.annotation)
         self.pipeline = info.get(INFO_PIPELINE, self.pipeline)
         if self.annotation is None:
-            logging.warning(
+            logger.warning(
                 f"the dataset's {OBS_KEYPOINTS} carries no {INFO_ANNOTATION}: the policy will train, but "
                 "lerobot-eval will need an annotation to find the points (re-run `lerobot-p3po propagate`)"
             )
