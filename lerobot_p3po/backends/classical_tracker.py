@@ -64,6 +64,15 @@ def _ncc(samples: np.ndarray, w: np.ndarray, tz: np.ndarray, tsd: np.ndarray, ch
     return r @ cw
 
 
+def _robust(samples: np.ndarray, val: np.ndarray, ch_weights, sigma: float) -> np.ndarray:
+    """samples (P, S, C) -> (P,) mean Welsch similarity exp(-d^2 / 2 sigma^2) to the template's
+    values: a sample covered by an occluder (any colour) counts ~0 instead of dragging the match,
+    and the score is the share of the template that is still seen."""
+    w = np.asarray(ch_weights, np.float32)
+    d2 = ((samples - val[None]) ** 2 * w).sum(-1) / w.sum()
+    return np.exp(-0.5 * d2 / sigma**2).mean(-1)
+
+
 def _sample(ch: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear samples of (H, W, C) at float maps x, y of shape (P, S) -> (P, S, C)."""
     out = cv2.remap(ch, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
@@ -76,7 +85,7 @@ def _parabola(a: float, b: float, c: float) -> float:
     return 0.0 if abs(den) < 1e-9 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
 
 
-def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int):
+def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sigma: float | None = None):
     """Best placement (origin + integer offset, refined to sub-pixel) of a sparse template around
     `origin` at `scale`. Returns (origin', score)."""
     w, tz, tsd = prep
@@ -85,7 +94,11 @@ def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int):
     dx, dy = dx.ravel(), dy.ravel()
     x = origin[0] + dx[:, None] + scale * tmpl.q[None, :, 0]
     y = origin[1] + dy[:, None] + scale * tmpl.q[None, :, 1]
-    r = _ncc(_sample(ch, x, y), w, tz, tsd, ch_weights).reshape(2 * radius + 1, 2 * radius + 1)
+    smp = _sample(ch, x, y)
+    r = _ncc(smp, w, tz, tsd, ch_weights)
+    if sigma is not None:  # NCC (edges, shading) plus the share of the template still seen
+        r = r / float(sum(1 for c in ch_weights if c)) + _robust(smp, tmpl.val, ch_weights, sigma)
+    r = r.reshape(2 * radius + 1, 2 * radius + 1)
     iy, ix = np.unravel_index(int(np.argmax(r)), r.shape)
     fx = _parabola(r[iy, ix - 1], r[iy, ix], r[iy, ix + 1]) if 0 < ix < 2 * radius else 0.0
     fy = _parabola(r[iy - 1, ix], r[iy, ix], r[iy + 1, ix]) if 0 < iy < 2 * radius else 0.0
@@ -94,30 +107,13 @@ def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int):
     return best, float(r[iy, ix]), on_border
 
 
-def _patch_lab(lab: np.ndarray, p: np.ndarray, r: int = 1) -> np.ndarray:
-    """(2r+1)^2 Lab values around a point (bilinear), (N, 3)."""
-    d = np.arange(-r, r + 1, dtype=np.float32)
-    dx, dy = np.meshgrid(d, d)
-    return _sample(lab, (p[0] + dx).reshape(1, -1), (p[1] + dy).reshape(1, -1))[0]
-
-
-def _colour_change(lab: np.ndarray, p: np.ndarray, ref: np.ndarray, shift: int = 1) -> float:
-    """Smallest (over +-shift px) median Lab distance between the 3x3 colours around p and ref."""
-    best = np.inf
-    for sx in range(-shift, shift + 1):
-        for sy in range(-shift, shift + 1):
-            cur = _patch_lab(lab, p + np.array([sx, sy], np.float32))
-            best = min(best, float(np.median(np.linalg.norm(cur - ref, axis=-1))))
-    return best
-
-
 class _Object:
     """Tracking state of one group of points."""
 
-    def __init__(self, lab, pts, index, point_radius: int, max_samples: int):
+    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, chromatic_weights=(1.0, 1.0, 1.0)):
         m = build_model(lab, pts, index)
         self.index, self.hue_ab, self.chroma = m.index, m.hue_ab, m.chroma
-        self.ch_weights = (1.0, 1.0, 1.0) if m.hue_ab is not None else (1.0, 0.0)
+        self.ch_weights = chromatic_weights if m.hue_ab is not None else (1.0, 0.0)
         x0, y0, x1, y1 = m.box
         self.size = (x1 - x0, y1 - y0)
         # Object template: the silhouette plus a 1 px rim (its edge is what pins it down).
@@ -137,8 +133,6 @@ class _Object:
             qq = np.stack([uu[sel] - pu, vv[sel] - pv], 1).astype(np.float32)
             t = _Sparse(qq, m.template[vv[sel], uu[sel]], np.ones(len(qq), np.float32))
             self.patches.append((t, t.prepared(self.ch_weights)))
-        # Each point's own colour (3x3 around it) on the first frame: the occlusion test's reference.
-        self.point_lab = np.stack([_patch_lab(lab, p) for p in pts[index]])
         self.origin = np.array([x0, y0], np.float32)
         self.scale = 1.0
         self.init_score = None
@@ -150,12 +144,16 @@ class ClassicalTracker:
         annotation,
         search_px: int = 3,
         scale_step: float = 0.015,
-        refine_px: int = 2,
-        point_radius: int = 5,
+        refine_px: int = 3,
+        point_radius: int = 6,
         refine_score: float = 0.55,
-        visible_score: float = 0.3,
-        lost_score: float = 0.35,
+        visible_score: float = 0.15,
+        lost_score: float = 0.25,
         max_samples: int = 400,
+        chromatic_weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
+        robust_sigma: float | None = 5.0,
+        scale_margin: float = 0.005,
+        scale_every: int = 2,
         **correspondence_opts,
     ):
         check_options(correspondence_opts, "lerobot_p3po.backends.classical_correspondence:ClassicalCorrespondence")
@@ -165,6 +163,8 @@ class ClassicalTracker:
         self.num_points = annotation.num_points
         self.search_px, self.scale_step, self.refine_px = search_px, scale_step, refine_px
         self.point_radius, self.max_samples = point_radius, max_samples
+        self.chromatic_weights = tuple(chromatic_weights)
+        self.robust_sigma, self.scale_margin, self.scale_every = robust_sigma, scale_margin, max(1, scale_every)
         self.refine_score, self.visible_score, self.lost_score = refine_score, visible_score, lost_score
         self._objects: list[_Object] = []
 
@@ -173,10 +173,11 @@ class ClassicalTracker:
         if len(pts) != self.num_points:
             raise P3POError(f"tracker built for {self.num_points} points got {len(pts)}")
         lab = to_lab(image)
-        self._objects = [_Object(lab, pts, idx, self.point_radius, self.max_samples) for idx in self.groups]
+        self._objects = [_Object(lab, pts, idx, self.point_radius, self.max_samples, self.chromatic_weights)
+                         for idx in self.groups]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
-        self.colour_change = np.zeros(self.num_points, np.float32)
+        self._frame = 0
         self.patch_score = np.zeros(self.num_points, np.float32)
         return self.visible.copy()
 
@@ -188,20 +189,26 @@ class ClassicalTracker:
         x0, y0 = max(int(o.origin[0]) - m, 0), max(int(o.origin[1]) - m, 0)
         x1, y1 = min(int(o.origin[0] + sw) + m + 1, w), min(int(o.origin[1] + sh) + m + 1, h)
         lab = to_lab(image[y0:y1, x0:x1])
-        return channels(lab, o.hue_ab, o.chroma), lab, np.array([x0, y0], np.float32)
+        return channels(lab, o.hue_ab, o.chroma), np.array([x0, y0], np.float32)
 
     def track(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not self._objects:
             raise P3POError("ClassicalTracker.track called before init")
+        sig = self.robust_sigma
+        self._frame += 1
         for o in self._objects:
-            ch, lab, off = self._channels(image, o)
+            ch, off = self._channels(image, o)
             origin = o.origin - off
             best = (origin, -np.inf, o.scale)
-            for s in (o.scale * (1 - self.scale_step), o.scale, o.scale * (1 + self.scale_step)):
-                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, self.search_px)
+            # The current scale first: another scale must beat it clearly (no drift under occlusion).
+            scales = [o.scale]
+            if self._frame % self.scale_every == 0:  # apparent size changes slowly: look every few frames
+                scales += [o.scale * (1 - self.scale_step), o.scale * (1 + self.scale_step)]
+            for s in scales:
+                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, self.search_px, sig)
                 if border:  # moved further than the window: look once more around the new spot
-                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, self.search_px)
-                if sc > best[1]:
+                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, self.search_px, sig)
+                if sc > best[1] + (0.0 if s == o.scale else self.scale_margin):
                     best = (org, sc, s)
             org, sc, s = best
             if o.init_score is None:
@@ -211,14 +218,13 @@ class ClassicalTracker:
                 self.visible[o.index] = False
                 continue
             o.origin, o.scale = org + off, s
+            # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
+            norm = float(sum(1 for c in o.ch_weights if c))
             for j, (patch, prep) in enumerate(o.patches):
                 pred = org + s * o.points_rel[j]
                 p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, self.refine_px)
-                nch = sum(1 for c in o.ch_weights if c)
-                ok = psc >= self.refine_score * nch
-                q = p if ok else pred
+                q = p if psc >= self.refine_score * norm else pred
                 self.points[o.index[j]] = q + off
-                self.colour_change[o.index[j]] = _colour_change(lab, q, o.point_lab[j])
                 self.patch_score[o.index[j]] = psc
-                self.visible[o.index[j]] = psc >= self.visible_score * nch
+                self.visible[o.index[j]] = psc >= self.visible_score * norm
         return self.points.copy(), self.visible.copy()
