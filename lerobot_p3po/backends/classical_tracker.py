@@ -8,7 +8,10 @@ Plain pyramidal LK is dragged off textureless objects when something passes over
           lightness, chroma and hue there (a new cube colour or size is learned, not assumed);
   track   per frame, each object's template, sampled sparsely on its silhouette, is searched in a
           small window around its last placement and scale (objects move ~1 px per frame in this
-          scene; the window bounds how far a point can ever jump in one frame). Each point is then
+          scene; the window bounds how far a point can ever jump in one frame). The score is NCC
+          (edges, shading) plus the share of template samples still seen (a robust Welsch term: a
+          sample covered by an occluder of any colour counts ~0 instead of dragging the match);
+          the current scale wins unless another clearly beats it. Each point is then
           refined with a patch of its own surroundings, close to the object-level prediction
           (an object's parts may move a little on their own: closing fingers);
   occlude a point whose patch no longer matches (something in front of it) is flagged not visible
