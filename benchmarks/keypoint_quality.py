@@ -36,11 +36,11 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_p3po.annotation import Annotation  # noqa: E402
-from lerobot_p3po.env.expert import run_expert_episode  # noqa: E402
-from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv  # noqa: E402
-from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings  # noqa: E402
-from lerobot_p3po.score import metrics  # noqa: E402
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.env.expert import run_expert_episode
+from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings
+from lerobot_p3po.score import metrics
 
 NAMES = [n for n in LANDMARK_NAMES if n != "right_fingertip"]
 SEL = [LANDMARK_NAMES.index(n) for n in NAMES]

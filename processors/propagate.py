@@ -38,7 +38,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.backends.options import CoTrackerOptions, DepthAnythingOptions, DINOv2Options, DIFTOptions
+from lerobot_p3po.backends.options import CoTrackerOptions, DepthAnythingOptions, DIFTOptions, DINOv2Options
 from lerobot_p3po.errors import P3POError
 from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings
 

@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lerobot_p3po.processors import propagate as prop
 
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.cli import main as cli
 from lerobot_p3po.env.expert import run_expert_episode
 from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.processors import propagate as prop
 from lerobot_p3po.record import _frame, dataset_features
 
 NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip"]
@@ -69,7 +69,7 @@ def work(tmp_path_factory):
 
 
 def args(src, ann, dst, *extra):
-    return [f"--dataset.repo_id=local/src", f"--dataset.root={src}", f"--annotation={ann}",
+    return ["--dataset.repo_id=local/src", f"--dataset.root={src}", f"--annotation={ann}",
             "--output.repo_id=local/dst", f"--output.root={dst}", *extra]
 
 
@@ -203,7 +203,7 @@ def _annotation_variant(base: Path, ann_path: Path, name: str, **change) -> Path
     ids=["outside", "empty", "duplicate"],
 )
 def test_bad_annotations(work, tmp_path, change, match):
-    base, src, ann = work
+    _, src, ann = work
     before = tree_hash(src)
     bad = _annotation_variant(tmp_path, ann, "bad", **change)
     _one_line_error(args(src, bad, tmp_path / "out"), match)
@@ -211,7 +211,7 @@ def test_bad_annotations(work, tmp_path, change, match):
 
 
 def test_annotation_at_another_image_size(work, tmp_path):
-    base, src, ann_path = work
+    _, src, ann_path = work
     ann = Annotation.load(ann_path)
     small = Annotation(points=[[p[0] / 2, p[1] / 2] for p in ann.points], labels=ann.labels, image_size=[112, 112],
                        image=ann.image[::2, ::2].copy())
@@ -220,7 +220,7 @@ def test_annotation_at_another_image_size(work, tmp_path):
 
 
 def test_bad_dataset_inputs(work, propagated, tmp_path):
-    base, src, ann = work
+    _, src, ann = work
     before = tree_hash(src)
     _one_line_error(args(src, ann, tmp_path / "o1", "--camera=observation.nope"), "no camera 'observation.nope'")
     _one_line_error(args(src, ann, propagated), "already exists")
@@ -252,7 +252,7 @@ def test_bad_dataset_inputs(work, propagated, tmp_path):
 def test_world_frame(work, propagated, tmp_path):
     from lerobot_p3po import geometry
 
-    base, src, ann = work
+    _, src, ann = work
     dst = tmp_path / "world"
     prop.main(args(src, ann, dst, "--frame=world", "--output.points_only=true"))
     import pyarrow.parquet as pq

@@ -76,7 +76,6 @@ def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
     border = np.concatenate([lab_roi[0], lab_roi[-1], lab_roi[:, 0], lab_roi[:, -1]])
     bg = np.median(border, axis=0)
     fg = np.linalg.norm(lab_roi - bg, axis=-1) > SALIENCY_LAB
-    h, w = fg.shape
     seeds = []
     for u, v in points_roi:
         ui, vi = int(round(u)), int(round(v))
@@ -367,7 +366,6 @@ class ClassicalCorrespondence:
             else:
                 weights = (1.0, 0.0)
                 x, y, s, _ = match_model(m, ch, None, self.scales, weights)
-            tw, th = m.size
             fine = [s * f for f in np.geomspace(0.96, 1.04, 5)]
             box = (int(x) - 4, int(y) - 4, int(x) + 5, int(y) + 5)
             x2, y2, s2, score = match_model(m, ch, box, fine, weights, use_mask=True)
