@@ -17,14 +17,13 @@ import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import draccus
 import numpy as np
 from lerobot.envs.configs import EnvConfig
 from tqdm import tqdm
 
 from lerobot_p3po.env import LANDMARK_NAMES, XarmEnv, XarmLiftEnv
 from lerobot_p3po.env.expert import run_expert_episode
-from lerobot_p3po.errors import P3POError
+from lerobot_p3po.errors import P3POError, parse_flags
 
 log = logging.getLogger("lerobot_p3po.record")
 RECORD_META = "meta/p3po_record.json"  # env settings and the seed of every recorded episode
@@ -161,6 +160,6 @@ def record(cfg: RecordConfig) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    cfg = draccus.parse(RecordConfig, args=argv)
+    cfg = parse_flags(RecordConfig, argv)
     record(cfg)
     return 0

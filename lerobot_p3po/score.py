@@ -16,12 +16,11 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import draccus
 import numpy as np
 import pyarrow.parquet as pq
 
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.errors import P3POError
+from lerobot_p3po.errors import P3POError, parse_flags
 
 THRESHOLDS_PX = (1, 2, 4, 8, 16)
 GRASP_STEPS = 40  # the expert closes the gripper for 40 steps before lifting
@@ -135,7 +134,7 @@ def score(root: Path) -> dict:
     first = (d["frame_index"] == 0) & (d["episode_index"] != ann.episode)
     if first.any():
         res["first_frame"] = metrics(err[first], gt_vis[first], pred_vis[first])
-    res["episodes"] = int(len(np.unique(d["episode_index"])))
+    res["episodes"] = len(np.unique(d["episode_index"]))
     return res
 
 
@@ -159,7 +158,7 @@ def report(res: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = draccus.parse(ScoreConfig, args=argv)
+    cfg = parse_flags(ScoreConfig, argv)
     if not cfg.dataset.root:
         raise P3POError("pass --dataset.root=DST_DIR (a dataset written by `lerobot-p3po propagate`)")
     res = score(Path(cfg.dataset.root))

@@ -13,11 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
-import draccus
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_p3po.errors import P3POError
+from lerobot_p3po.errors import P3POError, parse_flags
 from lerobot_p3po.score import load_columns, match_landmarks
 
 # Distinct colours (RGB), cycled for more points.
@@ -62,7 +61,9 @@ def draw(frame: np.ndarray, pts: np.ndarray, vis: np.ndarray, labels: list[str],
          scale: int) -> np.ndarray:
     img = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     # OpenCV pixel convention: pixel (u, v) covers [u - 0.5, u + 0.5]; scaled centre is (u + 0.5) s - 0.5.
-    to_screen = lambda p: tuple(int(round((c + 0.5) * scale - 0.5)) for c in p)  # noqa: E731
+    def to_screen(p):
+        return tuple(round((float(c) + 0.5) * scale - 0.5) for c in p)
+
     for i, (p, v) in enumerate(zip(pts, vis, strict=True)):
         colour = PALETTE[i % len(PALETTE)]
         if gt is not None:
@@ -124,7 +125,7 @@ def visualize(cfg: VisualizeConfig) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = draccus.parse(VisualizeConfig, args=argv)
+    cfg = parse_flags(VisualizeConfig, argv)
     if not cfg.dataset.root:
         raise P3POError("pass --dataset.root=DST_DIR (a dataset written by `lerobot-p3po propagate`)")
     visualize(cfg)
