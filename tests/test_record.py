@@ -97,3 +97,13 @@ def test_lerobot_train_and_eval_run_on_the_xarm_env(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
+
+
+@pytest.mark.parametrize("flag", ["--env.num_distractors=abc", "--no_such_flag=1"])
+def test_bad_flags_are_one_line(tmp_path, flag):
+    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", f"--dataset.root={tmp_path / 'x'}", flag],
+            cwd=tmp_path)
+    assert r.returncode == 2
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ") and "--help" in last
+    assert not any(line.startswith("usage:") for line in r.stderr.splitlines())
