@@ -95,8 +95,9 @@ def lift_points(
     return out.astype(np.float32), ~np.isnan(z)
 
 
-def _window_max_depth(depth: np.ndarray, points_2d: np.ndarray, window: int = 1) -> np.ndarray:
-    """Farthest valid depth in a (2w+1)^2 window around each point (inf where none: never hidden)."""
+def _window_max_depth(depth: np.ndarray, points_2d: np.ndarray, window: int = 1, q: float | None = None) -> np.ndarray:
+    """Farthest valid depth (or its q-quantile) in a (2w+1)^2 window around each point (inf where
+    none: never hidden)."""
     d = depth[..., 0] if depth.ndim == 3 else depth
     h, w = d.shape
     out = np.full(len(points_2d), np.inf)
@@ -107,8 +108,11 @@ def _window_max_depth(depth: np.ndarray, points_2d: np.ndarray, window: int = 1)
         win = d[max(vi - window, 0) : vi + window + 1, max(ui - window, 0) : ui + window + 1].ravel()
         win = win[np.isfinite(win) & (win > MIN_VALID_DEPTH_M)]
         if win.size:
-            out[i] = win.max()
+            out[i] = win.max() if q is None else np.quantile(win, q)
     return out
+
+
+OCC_WINDOW, OCC_QUANTILE = 1, 0.75
 
 
 class KeypointPipeline:
@@ -209,7 +213,7 @@ class KeypointPipeline:
             self._dz = np.zeros(len(self._groups))
             self._z_expect = self._z0.copy()
         else:
-            nearest = _window_max_depth(depth, pts)
+            nearest = _window_max_depth(depth, pts, OCC_WINDOW, OCC_QUANTILE)
             expect = np.full(len(pts), np.nan)
             for gi, g in enumerate(self._groups):
                 g = np.asarray(g)
