@@ -33,13 +33,12 @@ import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import draccus
 import numpy as np
 from tqdm import tqdm
 
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.backends.options import CoTrackerOptions, DepthAnythingOptions, DIFTOptions, DINOv2Options
-from lerobot_p3po.errors import P3POError
+from lerobot_p3po.errors import P3POError, parse_flags
 from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings
 
 log = logging.getLogger("lerobot_p3po.propagate")
@@ -389,6 +388,6 @@ def propagate(cfg: PropagateConfig) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    cfg = draccus.parse(PropagateConfig, args=argv)
+    cfg = parse_flags(PropagateConfig, argv)
     propagate(cfg)
     return 0
