@@ -150,3 +150,13 @@ def test_too_many_distractors_to_place():
     with pytest.raises(SceneError, match="use fewer"):
         env.reset(seed=0)
     env.close()
+
+
+def test_calibration_is_valid_before_the_first_reset():
+    """The recorder reads the calibration when it creates the dataset, before any reset."""
+    fresh = XarmLiftEnv(render_depth=False)
+    before = fresh.world_from_camera
+    fresh.reset(seed=0)
+    np.testing.assert_allclose(before, fresh.world_from_camera, atol=1e-9)  # the camera is fixed
+    assert np.isclose(abs(np.linalg.det(before[:3, :3])), 1.0)
+    fresh.close()

@@ -107,3 +107,13 @@ def test_bad_flags_are_one_line(tmp_path, flag):
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("error: ") and "--help" in last
     assert not any(line.startswith("usage:") for line in r.stderr.splitlines())
+
+
+def test_recorded_extrinsics_are_the_env_camera_pose(recorded):
+    from lerobot_p3po.env import XarmLiftEnv
+
+    info = json.loads((recorded / "meta" / "info.json").read_text())
+    t = np.array(info["features"]["observation.image"]["info"]["camera_extrinsics"])
+    env = XarmLiftEnv(render_depth=False)
+    np.testing.assert_allclose(t, env.world_from_camera, atol=1e-5)
+    env.close()

@@ -88,6 +88,7 @@ class XarmLiftEnv(gym.Env):
         self.opts = opts
         self.model = build_model(opts)
         self.data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, self.data)  # camera pose etc. are valid before the first reset
         self.render_mode = render_mode
         self.render_depth = render_depth
         self.cube_xy_range = float(cube_xy_range)
