@@ -42,7 +42,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--output_dir", default="outputs/demo")
     p.add_argument("--num_episodes", type=int, default=10)
-    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--eval_episodes", type=int, default=10)
     p.add_argument("--points", default=DEFAULT_POINTS)
     a = p.parse_args()
@@ -69,6 +69,11 @@ def main() -> None:
             sys.exit(f"[demo] score-keypoints failed:\n{r.stderr}")
         score.write_text(r.stdout)
     print("[demo] keypoints vs ground truth:", score.read_text().strip().splitlines()[-1])
+    shown = min(1, a.num_episodes - 1)  # episode 0 holds the annotated frame: show another one
+    overlay = out / f"tracked_points_episode{shown}.mp4"
+    stage(f"draw the tracked points of episode {shown}", overlay, [
+        cli, "visualize", f"--dataset.root={kp}", f"--source_root={src}", f"--episode={shown}",
+        f"--output={overlay}"])
     if (train / "checkpoints" / "last").exists() is False and train.exists():
         shutil.rmtree(train)  # lerobot-train refuses an existing output_dir without a finished run
     stage("train p3po", train / "checkpoints" / "last", [
@@ -84,8 +89,8 @@ def main() -> None:
     n = int(info["n_episodes"])
     k = round(info["pc_success"] * n / 100)
     print(f"\n[demo] results in {out}")
-    print(f"[demo]   dataset:     {src}\n[demo]   keypoints:   {kp}\n[demo]   checkpoint:  "
-          f"{train}/checkpoints/last/pretrained_model\n[demo]   eval videos: {ev}/videos")
+    print(f"[demo]   dataset:     {src}\n[demo]   keypoints:   {kp}\n[demo]   tracked:     {overlay}\n"
+          f"[demo]   checkpoint:  {train}/checkpoints/last/pretrained_model\n[demo]   eval videos: {ev}/videos")
     print(f"[demo] P3-PO success on {n} new in-domain episodes: {k}/{n} ({info['pc_success']:.0f}%)")
 
 
