@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # The whole benchmark suite (issue 5), resumable: every stage skips what it already produced.
 # Run in the background:  nohup make bench > benchmarks/out/bench.log 2>&1 &
-# Budget on the 2-core CPU: ~3 h (recording ~15 min, propagation ~5 min, three trainings of
-# 20 min, evaluation of 30 episodes per cell ~6 min per cell).
+# Budget on the idle 2-core CPU, estimated from this session's stage timings (the suite has not
+# yet run end to end): recording ~6 min, propagation ~3 min, four trainings of TRAIN_MINUTES
+# (default 15), 20 evaluation cells of 30 episodes at ~5-7 min each: ~3 h.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 BIN=.venv/bin
 OUT=${BENCH_OUT:-benchmarks/out}
-TRAIN_MINUTES=${TRAIN_MINUTES:-20}
+TRAIN_MINUTES=${TRAIN_MINUTES:-15}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
 POINTS=cube_top_center,cube_top_corner_pm,cube_top_corner_mp,left_fingertip,gripper_center
@@ -32,15 +33,17 @@ train() {  # name, steps, extra flags...
   [ -d "$OUT/train_$name/checkpoints/last" ] && return
   rm -rf "$OUT/train_$name"
   $BIN/lerobot-train --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 \
-    --batch_size=64 --steps="$steps" --save_freq="$steps" --log_freq=200 --output_dir="$OUT/train_$name" "$@" \
+    --batch_size="${BATCH:-64}" --steps="$steps" --save_freq="$steps" --log_freq=200 --output_dir="$OUT/train_$name" "$@" \
     > "$OUT/train_$name.log" 2>&1
 }
-P3PO_STEPS=${P3PO_STEPS:-$((TRAIN_MINUTES * 60 * 8))}   # >= 8 steps/s (benchmarks/speed.py)
-ACT_STEPS=${ACT_STEPS:-$((TRAIN_MINUTES * 60 / 3))}      # ~3 s/step at batch 64 (measured, RESULTS.md)
+P3PO_STEPS=${P3PO_STEPS:-$((TRAIN_MINUTES * 60 * 2))}   # ~2 steps/s at batch 64 here (RESULTS.md)
+ACT_STEPS=${ACT_STEPS:-$((TRAIN_MINUTES * 60 / 4))}      # ~4 s/step at batch 8, 1 thread (RESULTS.md)
 train p3po "$P3PO_STEPS" --policy.type=p3po --dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp"
+train p3po_state "$P3PO_STEPS" --policy.type=p3po --policy.use_state=true \
+  --dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp"
 train p3po_graph "$P3PO_STEPS" --policy.type=p3po --policy.representation=graph \
   --dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp"
-train act "$ACT_STEPS" --policy.type=act --dataset.repo_id=local/xarm_lift_rgb --dataset.root="$OUT/xarm_lift_rgb" \
+OMP_NUM_THREADS=1 BATCH=8 train act "$ACT_STEPS" --policy.type=act --dataset.repo_id=local/xarm_lift_rgb --dataset.root="$OUT/xarm_lift_rgb" \
   --policy.pretrained_backbone_weights=null --policy.dim_model=64 --policy.dim_feedforward=256 \
   --policy.n_encoder_layers=1 --policy.n_decoder_layers=1 --policy.use_vae=false --policy.chunk_size=10 \
   --policy.n_action_steps=10
@@ -48,10 +51,12 @@ train act "$ACT_STEPS" --policy.type=act --dataset.repo_id=local/xarm_lift_rgb -
 # 4. The success table, 30 episodes per cell on fixed seeds.
 CK=checkpoints/last/pretrained_model
 $PY benchmarks/success_table.py --n_episodes=30 --out "$OUT/success" --methods \
-  "p3po=$OUT/train_p3po/$CK" "act=$OUT/train_act/$CK::--env.render_depth=false"
+  "p3po=$OUT/train_p3po/$CK" "p3po_state=$OUT/train_p3po_state/$CK"
+$PY benchmarks/success_table.py --n_episodes=30 --out "$OUT/success" \
+  --conditions in_domain,new_colour_purple,distractors_2 --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
 $PY benchmarks/success_table.py --n_episodes=30 --out "$OUT/success" \
   --conditions in_domain,new_colour_purple,distractors_2 --methods \
-  "p3po_oracle=$OUT/train_p3po/$CK::--policy.keypoints_source=landmarks" "p3po_graph=$OUT/train_p3po_graph/$CK"
+  "p3po_graph=$OUT/train_p3po_graph/$CK"
 
 # 5. Speed, each figure a ratio measured in one run.
 $PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" --act "$OUT/train_act/$CK" | tee "$OUT/speed.txt"
