@@ -74,15 +74,16 @@ class XarmLiftEnv(gym.Env):
         depth_far: float = 4.0,
         render_mode: str = "rgb_array",
     ):
-        opts = SceneOptions(image_height=observation_height, image_width=observation_width,
-                            num_distractors=num_distractors)
+        # Unset variants keep SceneOptions' defaults (the scene's own cube).
+        variants = {"image_height": observation_height, "image_width": observation_width,
+                    "num_distractors": num_distractors}
         if cube_rgba is not None:
-            opts = SceneOptions(**{**opts.__dict__, "cube_rgba": tuple(float(c) for c in cube_rgba)})
+            variants["cube_rgba"] = tuple(float(c) for c in cube_rgba)
         if cube_half_size is not None:
-            opts = SceneOptions(**{**opts.__dict__, "cube_half_size": float(cube_half_size)})
+            variants["cube_half_size"] = float(cube_half_size)
         if distractor_rgba:
-            opts = SceneOptions(**{**opts.__dict__,
-                                   "distractor_rgba": tuple(tuple(float(x) for x in c) for c in distractor_rgba)})
+            variants["distractor_rgba"] = tuple(tuple(float(x) for x in c) for c in distractor_rgba)
+        opts = SceneOptions(**variants)
         if not 0.0 <= cube_xy_range <= 0.15:
             raise SceneError(f"cube_xy_range={cube_xy_range} m leaves the table's reach: use 0-0.15")
         self.opts = opts
