@@ -12,7 +12,7 @@ from pathlib import Path
 from lerobot.datasets.dataset_tools import remove_feature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-DROP = ["observation.depth", "observation.landmarks_px", "observation.landmarks_visible"]
+DROP = ["observation.depth", "observation.landmarks_px", "observation.landmarks_visible", "observation.landmarks_3d"]
 
 if __name__ == "__main__":
     src, dst = Path(sys.argv[1]), Path(sys.argv[2])

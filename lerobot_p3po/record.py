@@ -68,6 +68,11 @@ def dataset_features(env: XarmLiftEnv, use_videos: bool) -> dict:
         "observation.landmarks_visible": {
             "dtype": "float32", "shape": (len(LANDMARK_NAMES),), "names": list(LANDMARK_NAMES),
         },
+        "observation.landmarks_3d": {
+            "dtype": "float32",
+            "shape": (3 * len(LANDMARK_NAMES),),
+            "names": [f"{n}.{c}" for n in LANDMARK_NAMES for c in ("x", "y", "z")],
+        },
     }
     if env.render_depth:
         feats["observation.depth"] = {
@@ -84,6 +89,7 @@ def _frame(obs: dict, action: np.ndarray, task: str) -> dict:
         "action": action.astype(np.float32),
         "observation.landmarks_px": obs["landmarks_px"].astype(np.float32),
         "observation.landmarks_visible": obs["landmarks_visible"].astype(np.float32),
+        "observation.landmarks_3d": obs["landmarks_3d"].astype(np.float32),
         "task": task,
     }
     if "depth" in obs:

@@ -13,6 +13,8 @@ Observations (dict):
   camera_extrinsics  (16,) float32     world_from_camera 4x4, row-major, OpenCV camera axes
   landmarks_px       (2L,) float32     ground-truth landmark pixels [u0, v0, u1, v1, ...]
   landmarks_visible  (L,) float32      1 where the landmark is not occluded (see `landmark_visibility`)
+  landmarks_3d       (3L,) float32     ground-truth landmark positions in the camera frame (m, OpenCV
+                                       axes), visible or not: the keypoint oracle's input
 
 Actions: Box(-1, 1, (4,)): xyz moves of the gripper (1/20 of the action is added to the mocap
 target each step, as in gym-xarm) and the gripper command (+1 closes, -1 opens).
@@ -35,7 +37,9 @@ from lerobot_p3po.env.scene import (
 )
 
 # The fixed, ordered list of ground-truth landmarks. Cube corners are named by the signs of
-# their (x, y) in the cube's own frame; fingertips are the finger pads' end sites of the scene.
+# their (x, y) in the cube's own frame. A fingertip is a point ON its finger's surface near the tip
+# (the scene's own `ee` sites lie inside the finger meshes, so the depth test would call them
+# hidden by their own finger on most frames): see _finger_surface_points.
 LANDMARK_NAMES = (
     "cube_top_center",
     "cube_top_corner_pp",
@@ -52,6 +56,7 @@ _CORNER_SIGNS = {"pp": (1, 1), "pm": (1, -1), "mm": (-1, -1), "mp": (-1, 1)}
 # pixel footprint at ~1 m, times the slope of the face) of the rendered surface, while every
 # occluder in this scene (fingers, arm, other cubes) is thicker than 1 cm.
 VISIBILITY_TOLERANCE_M = 0.01
+FINGERTIP_RADIUS_M = 0.015  # a fingertip landmark lies on the finger's surface within this of its tip
 GRIPPER_OPEN, GRIPPER_CLOSE = -1.0, 1.0
 _SETTLE_SUBSTEPS = 200  # arm and cube come to rest on reset (0.4 s of sim)
 
@@ -104,7 +109,7 @@ class XarmLiftEnv(gym.Env):
         self._cube_joint = m.joint("object_joint0")
         self._cube_geom = m.geom("object0").id
         self._grasp_site = m.site("grasp").id
-        self._tip_sites = (m.site("ee").id, m.site("ee_2").id)
+        self._tip_bodies, self._tip_local = self._finger_surface_points()
         self._mocap_body = m.body("robot0:mocap2").id
         self._mocap = m.body_mocapid[self._mocap_body]
         self._welded_body = m.body("link7").id
@@ -127,6 +132,7 @@ class XarmLiftEnv(gym.Env):
             "camera_extrinsics": box(-1e6, 1e6, (16,), np.float32),
             "landmarks_px": box(-1e6, 1e6, (2 * n_lm,), np.float32),
             "landmarks_visible": box(0.0, 1.0, (n_lm,), np.float32),
+            "landmarks_3d": box(-1e6, 1e6, (3 * n_lm,), np.float32),
         }
         if render_depth:
             spaces["depth"] = box(0.0, self.depth_far, (h, w, 1), np.float32)
@@ -174,9 +180,30 @@ class XarmLiftEnv(gym.Env):
         for name in LANDMARK_NAMES[1:5]:
             sx, sy = _CORNER_SIGNS[name.rsplit("_", 1)[1]]
             pts.append(c + r @ np.array([sx * h, sy * h, h]))
-        pts += [self.data.site_xpos[s].copy() for s in self._tip_sites]
+        for body, local in zip(self._tip_bodies, self._tip_local, strict=True):
+            pts.append(self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ local)
         pts.append(self.eef)
         return np.stack(pts)
+
+    def _finger_surface_points(self) -> tuple[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+        """For each finger (left, right): the vertex of its mesh that faces the camera best among
+        those within FINGERTIP_RADIUS_M of the tip site, in the finger body's frame (it moves with
+        the finger as the gripper closes). Chosen once, at the rest pose: the gripper keeps its
+        orientation during the task, so the vertex stays on the camera's side."""
+        m, d = self.model, self.data
+        cam = d.cam_xpos[self._cam]
+        bodies, local = [], []
+        for finger, site in (("left_finger", "ee"), ("right_finger", "ee_2")):
+            b = m.body(finger).id
+            g = next(i for i in range(m.ngeom) if m.geom_bodyid[i] == b and m.geom_type[i] == mujoco.mjtGeom.mjGEOM_MESH)
+            mesh = m.geom_dataid[g]
+            v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
+            world = v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g]
+            near = np.linalg.norm(world - d.site_xpos[m.site(site).id], axis=1) < FINGERTIP_RADIUS_M
+            best = world[near][np.argmin(np.linalg.norm(world[near] - cam, axis=1))]
+            bodies.append(b)
+            local.append(d.xmat[b].reshape(3, 3).T @ (best - d.xpos[b]))
+        return tuple(bodies), tuple(local)
 
     def landmarks_camera(self) -> np.ndarray:
         return geometry.world_to_camera(self.landmarks_world(), self.world_from_camera)
@@ -223,6 +250,7 @@ class XarmLiftEnv(gym.Env):
             "camera_extrinsics": self.world_from_camera.astype(np.float32).ravel(),
             "landmarks_px": px.astype(np.float32).ravel(),
             "landmarks_visible": self.landmark_visibility(depth, cam_pts, px),
+            "landmarks_3d": cam_pts.astype(np.float32).ravel(),
         }
         if self.render_depth:
             obs["depth"] = depth
