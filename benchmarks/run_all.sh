@@ -9,10 +9,10 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 BIN=.venv/bin
 OUT=${BENCH_OUT:-benchmarks/out}
-TRAIN_MINUTES=${TRAIN_MINUTES:-15}
+TRAIN_MINUTES=${TRAIN_MINUTES:-12}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
-POINTS=cube_top_center,cube_top_corner_pm,cube_top_corner_mp,left_fingertip,gripper_center
+POINTS=cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,right_fingertip,gripper_center
 
 # 1. 30 in-domain demonstrations (seeds 0, 1, ...), their keypoints, and the image-only copy.
 [ -d "$OUT/xarm_lift" ] || $BIN/lerobot-p3po record --env.type=xarm --dataset.repo_id=local/xarm_lift \
@@ -23,40 +23,48 @@ POINTS=cube_top_center,cube_top_corner_pm,cube_top_corner_mp,left_fingertip,grip
   --dataset.root="$OUT/xarm_lift" --annotation="$OUT/annotation.json" --output.repo_id=local/xarm_lift_kp \
   --output.root="$OUT/xarm_lift_kp" --output.points_only=true
 [ -d "$OUT/xarm_lift_rgb" ] || $PY benchmarks/make_image_dataset.py "$OUT/xarm_lift" "$OUT/xarm_lift_rgb"
+# 2. The oracle's training set: the same episodes with the ground-truth 3D landmarks as keypoints.
+[ -d "$OUT/xarm_lift_oracle" ] || $PY benchmarks/make_oracle_dataset.py "$OUT/xarm_lift_kp" "$OUT/xarm_lift_oracle"
 
-# 2. Keypoint quality of the propagation on every evaluation condition.
-$PY benchmarks/keypoint_quality.py --out "$OUT/keypoints" || echo "keypoint benchmark failed (see above)"
-
-# 3. Training, the same wall-clock budget for every method (steps from a measured steps/s).
+# 3. Training: every method gets the same wall-clock budget, TRAIN_MINUTES (steps from the rates
+#    lerobot-train logged on this machine: p3po ~7 steps/s at batch 64, the small ACT ~S_ACT steps/s).
 train() {  # name, steps, extra flags...
   local name=$1 steps=$2; shift 2
   [ -d "$OUT/train_$name/checkpoints/last" ] && return
   rm -rf "$OUT/train_$name"
+  echo "[bench] training $name: $steps steps"
   $BIN/lerobot-train --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 \
-    --batch_size="${BATCH:-64}" --steps="$steps" --save_freq="$steps" --log_freq=200 --output_dir="$OUT/train_$name" "$@" \
+    --batch_size="${BATCH:-64}" --steps="$steps" --save_freq="$steps" --log_freq=250 --output_dir="$OUT/train_$name" "$@" \
     > "$OUT/train_$name.log" 2>&1
 }
-P3PO_STEPS=${P3PO_STEPS:-$((TRAIN_MINUTES * 60 * 2))}   # ~2 steps/s at batch 64 here (RESULTS.md)
-ACT_STEPS=${ACT_STEPS:-$((TRAIN_MINUTES * 60 / 4))}      # ~4 s/step at batch 8, 1 thread (RESULTS.md)
-train p3po "$P3PO_STEPS" --policy.type=p3po --dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp"
-train p3po_state "$P3PO_STEPS" --policy.type=p3po --policy.use_state=true \
-  --dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp"
-train p3po_graph "$P3PO_STEPS" --policy.type=p3po --policy.representation=graph \
-  --dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp"
-OMP_NUM_THREADS=1 BATCH=8 train act "$ACT_STEPS" --policy.type=act --dataset.repo_id=local/xarm_lift_rgb --dataset.root="$OUT/xarm_lift_rgb" \
+P3PO_STEPS=${P3PO_STEPS:-$((TRAIN_MINUTES * 60 * 7))}
+ACT_STEPS=${ACT_STEPS:-$((TRAIN_MINUTES * 60 * ${S_ACT_X100:-100} / 100))}
+KP=(--dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp")
+train p3po "$P3PO_STEPS" --policy.type=p3po "${KP[@]}"
+train p3po_oracle "$P3PO_STEPS" --policy.type=p3po --policy.keypoints_source=landmarks \
+  --dataset.repo_id=local/xarm_lift_oracle --dataset.root="$OUT/xarm_lift_oracle"
+train p3po_graph "$P3PO_STEPS" --policy.type=p3po --policy.representation=graph "${KP[@]}"
+BATCH=8 train act "$ACT_STEPS" --policy.type=act --dataset.repo_id=local/xarm_lift_rgb --dataset.root="$OUT/xarm_lift_rgb" \
   --policy.pretrained_backbone_weights=null --policy.dim_model=64 --policy.dim_feedforward=256 \
   --policy.n_encoder_layers=1 --policy.n_decoder_layers=1 --policy.use_vae=false --policy.chunk_size=10 \
   --policy.n_action_steps=10
+[ -z "${WITH_STATE:-}" ] || train p3po_state "$P3PO_STEPS" --policy.type=p3po --policy.use_state=true "${KP[@]}"
 
-# 4. The success table, 30 episodes per cell on fixed seeds.
+# 4. The success table: 50 in-domain episodes for P3-PO (issue 4's target), 30 per other cell, fixed
+#    seeds from 1000; two lerobot-eval processes at once (one core each).
 CK=checkpoints/last/pretrained_model
-$PY benchmarks/success_table.py --n_episodes=30 --out "$OUT/success" --methods \
-  "p3po=$OUT/train_p3po/$CK" "p3po_state=$OUT/train_p3po_state/$CK"
-$PY benchmarks/success_table.py --n_episodes=30 --out "$OUT/success" \
-  --conditions in_domain,new_colour_purple,distractors_2 --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
-$PY benchmarks/success_table.py --n_episodes=30 --out "$OUT/success" \
-  --conditions in_domain,new_colour_purple,distractors_2 --methods \
-  "p3po_graph=$OUT/train_p3po_graph/$CK"
+ST="$PY benchmarks/success_table.py --out $OUT/success --jobs 2"
+$ST --n_episodes=50 --conditions in_domain --methods "p3po=$OUT/train_p3po/$CK"
+$ST --n_episodes=30 --conditions spatial_x2,new_colour_orange,new_colour_purple,new_size_small,distractors_2,distractors_4 \
+  --methods "p3po=$OUT/train_p3po/$CK"
+THREE=in_domain,new_colour_purple,distractors_2
+$ST --n_episodes=30 --conditions $THREE --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK" \
+  "p3po_graph=$OUT/train_p3po_graph/$CK" "act=$OUT/train_act/$CK::--env.render_depth=false"
+[ -z "${WITH_STATE:-}" ] || $ST --n_episodes=30 --conditions $THREE --methods "p3po_state=$OUT/train_p3po_state/$CK"
+
+# 5. Keypoint quality of the propagation on every evaluation condition (ground truth of the sim).
+$PY benchmarks/keypoint_quality.py --cache "$OUT/keypoint_rollouts" --json "$OUT/keypoint_quality.json" \
+  || echo "keypoint benchmark failed (see above)"
 
 # 5. Speed, each figure a ratio measured in one run.
-$PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" --act "$OUT/train_act/$CK" | tee "$OUT/speed.txt"
+$PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" | tee "$OUT/speed.txt"

@@ -20,6 +20,7 @@ import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
@@ -74,21 +75,25 @@ def main() -> None:
     p.add_argument("--conditions", default=",".join(CONDITIONS))
     p.add_argument("--n_episodes", type=int, default=30)
     p.add_argument("--out", default="benchmarks/out/success")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="cells evaluated at once (each lerobot-eval uses one core: at most the core count)")
     a = p.parse_args()
     out = Path(a.out)
     conds = a.conditions.split(",")
     unknown = set(conds) - set(CONDITIONS)
     if unknown:
         raise SystemExit(f"unknown conditions {sorted(unknown)}: use {', '.join(CONDITIONS)}")
-    table: dict[str, dict[str, list[int]]] = {}
+    cells = []
     for spec in a.methods:
         name, rest = spec.split("=", 1)
         ckpt, _, extra = rest.partition("::")
-        table[name] = {}
-        for cond in conds:
-            o = run_cell(name, ckpt, extra.split(), cond, a.n_episodes, out)["overall"]
-            n = int(o["n_episodes"])
-            table[name][cond] = [round(o["pc_success"] * n / 100), n]
+        cells += [(name, ckpt, extra.split(), cond) for cond in conds]
+    with ThreadPoolExecutor(max_workers=a.jobs) as pool:  # threads only wait on lerobot-eval processes
+        infos = list(pool.map(lambda c: run_cell(*c, a.n_episodes, out), cells))
+    table: dict[str, dict[str, list[int]]] = {}
+    for (name, _, _, cond), info in zip(cells, infos, strict=True):
+        n = int(info["overall"]["n_episodes"])
+        table.setdefault(name, {})[cond] = [round(info["overall"]["pc_success"] * n / 100), n]
     # Merge with cells of earlier invocations so one table holds every method run so far.
     res_path = out / "success.json"
     merged = json.loads(res_path.read_text()) if res_path.exists() else {}

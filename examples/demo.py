@@ -23,7 +23,7 @@ from pathlib import Path
 BIN = Path(sys.executable).parent
 # The demo's click: two cube corners and the centre of its top face, and the gripper's fingertips
 # and centre (the policy then sees where the gripper is without proprioception, as in the paper).
-DEFAULT_POINTS = "cube_top_center,cube_top_corner_pm,cube_top_corner_mp,left_fingertip,gripper_center"
+DEFAULT_POINTS = "cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,right_fingertip,gripper_center"
 
 
 def stage(name: str, done: Path, cmd: list[str]) -> None:

@@ -408,7 +408,8 @@ def run(cfg: AnnotateConfig) -> Annotation:
     if cfg.points is not None and cfg.from_landmarks is not None:
         raise P3POError("give either --points or --from_landmarks, not both")
     if cfg.labels is not None and cfg.points is None:
-        what = "--from_landmarks (labels are the landmark names)" if cfg.from_landmarks else "the page (edit labels there)"
+        what = ("--from_landmarks (labels are the landmark names)" if cfg.from_landmarks
+                else "the page (edit labels there)")
         raise P3POError(f"--labels goes with --points, not with {what}")
     pts = parse_points(cfg.points) if cfg.points is not None else None  # fail before decoding
     labels = parse_labels(cfg.labels) if cfg.labels is not None else None

@@ -136,7 +136,7 @@ class Annotation:
         try:
             d = json.loads(path.read_text())
         except json.JSONDecodeError as e:
-            raise AnnotationError(f"{path} is not valid JSON ({e}): re-save it with `lerobot-p3po annotate`")
+            raise AnnotationError(f"{path} is not valid JSON ({e}): re-save it with `lerobot-p3po annotate`") from None
         ann = cls.from_dict(d)
         if ann.image_file:
             img_path = path.parent / ann.image_file

@@ -58,7 +58,8 @@ def install() -> None:
         for key, q_idx in query_indices.items():
             if key in self._meta.video_keys:
                 continue
-            rel = q_idx if self._absolute_to_relative_idx is None else [self._absolute_to_relative_idx[i] for i in q_idx]
+            to_rel = self._absolute_to_relative_idx
+            rel = q_idx if to_rel is None else [to_rel[i] for i in q_idx]
             result[key] = cols[key][rel]
         return result
 

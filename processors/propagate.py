@@ -235,7 +235,7 @@ def keypoint_features(ann: Annotation, settings: PipelineSettings, camera: str) 
     unit = "pixels (u, v); z = 0 (--depth=none)" if settings.depth == "none" else f"metres, {settings.frame} frame"
     return {
         KEYPOINTS: {
-            "dtype": "float32", "shape": (3 * len(labels),), "names": [f"{l}.{c}" for l in labels for c in "xyz"],
+            "dtype": "float32", "shape": (3 * len(labels),), "names": [f"{lab}.{c}" for lab in labels for c in "xyz"],
             "info": {
                 "p3po_annotation": ann.to_dict(with_image=True),
                 "p3po_pipeline": asdict(settings),
@@ -245,7 +245,7 @@ def keypoint_features(ann: Annotation, settings: PipelineSettings, camera: str) 
             },
         },
         KEYPOINTS_2D: {"dtype": "float32", "shape": (2 * len(labels),),
-                       "names": [f"{l}.{c}" for l in labels for c in "uv"]},
+                       "names": [f"{lab}.{c}" for lab in labels for c in "uv"]},
         KEYPOINTS_VISIBLE: {"dtype": "float32", "shape": (len(labels),), "names": list(labels)},
     }
 
@@ -264,7 +264,8 @@ def _row_order(root: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def write_card(root: Path, cfg: PropagateConfig, ann: Annotation, settings: PipelineSettings, info: dict,
                src_repo: str) -> None:
-    labels = ", ".join(f"`{l}`" for l in ann.labels)
+    labels = ", ".join(f"`{lab}`" for lab in ann.labels)
+    unit = f"metres in the {settings.frame} frame" if settings.depth != "none" else "pixels, z = 0"
     text = f"""---
 license: apache-2.0
 task_categories:
@@ -286,7 +287,7 @@ Point Priors for Robot Policies"): {ann.num_points} points ({labels}) clicked on
 
 | column | shape | content |
 |---|---|---|
-| `{KEYPOINTS}` | ({3 * ann.num_points},) | 3D points, {"metres in the " + settings.frame + " frame" if settings.depth != "none" else "pixels, z = 0"} |
+| `{KEYPOINTS}` | ({3 * ann.num_points},) | 3D points, {unit} |
 | `{KEYPOINTS_2D}` | ({2 * ann.num_points},) | pixels (u, v), OpenCV convention |
 | `{KEYPOINTS_VISIBLE}` | ({ann.num_points},) | 1 = visible, 0 = occluded or lost |
 
@@ -355,7 +356,8 @@ def propagate(cfg: PropagateConfig) -> Path:
     cols = {name: np.stack([per_ep[e][name][f] for e, f in zip(eps, frames, strict=True)])
             for name in ("keypoints", "keypoints_2d", "visible")}
     feats = keypoint_features(ann, settings, camera)
-    values = {KEYPOINTS: cols["keypoints"].reshape(len(eps), -1), KEYPOINTS_2D: cols["keypoints_2d"].reshape(len(eps), -1),
+    values = {KEYPOINTS: cols["keypoints"].reshape(len(eps), -1),
+              KEYPOINTS_2D: cols["keypoints_2d"].reshape(len(eps), -1),
               KEYPOINTS_VISIBLE: cols["visible"].reshape(len(eps), -1)}
     remove = None
     if cfg.output.points_only:

@@ -193,11 +193,7 @@ def test_missing_depth_is_a_clear_error():
         image_size=[64, 64],
         landmarks=LANDMARKS,
     )
-    cfg = small_config(
-        keypoints_source="landmarks",
-        annotation=ann.to_dict(),
-        pipeline=dataclasses.asdict(PipelineSettings()),
-    )
+    cfg = small_config(annotation=ann.to_dict(), pipeline=dataclasses.asdict(PipelineSettings()))
     policy = P3POPolicy(cfg)
     obs = {
         "observation.image": torch.zeros(1, 3, 64, 64),
@@ -206,6 +202,9 @@ def test_missing_depth_is_a_clear_error():
     }
     with pytest.raises(P3POError, match="--env.render_depth=true"):
         policy.select_action(obs)
+    oracle = P3POPolicy(dataclasses.replace(cfg, keypoints_source="landmarks"))
+    with pytest.raises(P3POError, match="landmarks_3d"):  # an env without the 3D ground truth
+        oracle.select_action(obs)
 
 
 def test_save_load_round_trip(tmp_path):
@@ -378,8 +377,8 @@ def test_lerobot_eval_with_landmarks(trained):
     assert info["overall"]["n_episodes"] == 1
 
 
-def test_landmark_oracle_lifts_ground_truth():
-    """Online keypoints from the env's observation (as lerobot-eval batches it) land on the sim's truth."""
+def test_landmark_oracle_reads_ground_truth():
+    """Online keypoints from the env's observation (as lerobot-eval batches it) are the sim's truth."""
     from lerobot.envs.utils import preprocess_observation
 
     from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
@@ -402,16 +401,13 @@ def test_landmark_oracle_lifts_ground_truth():
         env.close()
     batch = preprocess_observation({k: np.stack([o[k] for o in obs]) for k in obs[0]})
     got = policy.online_keypoints(batch).reshape(2, K, 3).numpy()
-    assert len(policy._trackers) == 2  # one per env
     assert np.abs(truth[0] - truth[1]).max() > 0.005  # the two scenes differ
-    for i in range(2):
-        visible = obs[i]["landmarks_visible"][idx] > 0
-        cube = visible & np.array([n.startswith("cube") for n in LANDMARKS])
-        assert cube.sum() == 2 and np.isfinite(got[i]).all()
-        assert np.abs(got[i][cube] - truth[i][cube]).max() < 0.02  # metres, on the cube's faces
-        # each point lies on its landmark's camera ray (depth can read a nearer surface at a thin finger)
-        rays = got[i] / got[i][:, 2:]
-        assert np.abs(rays - truth[i] / truth[i][:, 2:]).max() < 0.01
+    for i in range(2):  # hidden points too: the oracle does not go through the depth map
+        np.testing.assert_allclose(got[i], truth[i], atol=1e-5)
+    world = P3POPolicy(dataclasses.replace(cfg, pipeline={**cfg.pipeline, "frame": "world"})).eval()
+    got_w = world.online_keypoints(batch).reshape(2, K, 3).numpy()
+    t = batch["observation.camera_extrinsics"][0].reshape(4, 4).numpy()
+    np.testing.assert_allclose(got_w[0], truth[0] @ t[:3, :3].T + t[:3, 3], atol=1e-4)
     assert policy.select_action(batch).shape == (2, A)
 
 

@@ -267,3 +267,28 @@ def test_world_frame(work, propagated, tmp_path):
     assert np.allclose(back, world, atol=1e-4)
     # The cube sits on the table: its top centre ~ table top + cube size in world z.
     assert 0.55 < world[0, 2] < 0.65
+
+
+def test_oracle_dataset_holds_ground_truth(propagated, tmp_path):
+    """benchmarks/make_oracle_dataset.py: keypoints become the recorded 3D landmarks, stats follow."""
+    import importlib.util
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    path = Path(__file__).parents[1] / "benchmarks" / "make_oracle_dataset.py"
+    spec = importlib.util.spec_from_file_location("make_oracle_dataset", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    dst = tmp_path / "oracle"
+    mod.main(propagated, dst)
+    ds = LeRobotDataset("local/oracle", root=dst).hf_dataset.with_format("numpy")
+    idx = [LANDMARK_NAMES.index(n) for n in NAMES]
+    truth = np.asarray(ds["observation.landmarks_3d"]).reshape(len(ds), -1, 3)[:, idx]
+    got = np.asarray(ds[prop.KEYPOINTS]).reshape(len(ds), -1, 3)
+    np.testing.assert_allclose(got, truth, atol=1e-6)
+    src = LeRobotDataset("local/dst", root=propagated).hf_dataset.with_format("numpy")
+    assert np.abs(got - np.asarray(src[prop.KEYPOINTS]).reshape(got.shape)).max() > 1e-3  # it was replaced
+    stats = json.loads((dst / "meta" / "stats.json").read_text())[prop.KEYPOINTS]
+    np.testing.assert_allclose(stats["mean"], got.reshape(len(ds), -1).mean(0), atol=1e-5)
+    info = json.loads((dst / "meta" / "info.json").read_text())["features"][prop.KEYPOINTS]["info"]
+    assert info["p3po_annotation"]["landmarks"] == NAMES  # the policy still gets its annotation

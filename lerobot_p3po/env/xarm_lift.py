@@ -195,7 +195,8 @@ class XarmLiftEnv(gym.Env):
         bodies, local = [], []
         for finger, site in (("left_finger", "ee"), ("right_finger", "ee_2")):
             b = m.body(finger).id
-            g = next(i for i in range(m.ngeom) if m.geom_bodyid[i] == b and m.geom_type[i] == mujoco.mjtGeom.mjGEOM_MESH)
+            mesh_geom = mujoco.mjtGeom.mjGEOM_MESH
+            g = next(i for i in range(m.ngeom) if m.geom_bodyid[i] == b and m.geom_type[i] == mesh_geom)
             mesh = m.geom_dataid[g]
             v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
             world = v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g]

@@ -27,7 +27,7 @@ from lerobot_p3po.errors import P3POError
 
 OBS_DEPTH = "observation.depth"
 OBS_INTRINSICS, OBS_EXTRINSICS = "observation.camera_intrinsics", "observation.camera_extrinsics"
-OBS_LANDMARKS_PX, OBS_LANDMARKS_VISIBLE = "observation.landmarks_px", "observation.landmarks_visible"
+OBS_LANDMARKS_PX, OBS_LANDMARKS_3D = "observation.landmarks_px", "observation.landmarks_3d"
 _TORCH_DEFAULT_THREADS = torch.get_num_threads()  # one per physical core, before anyone changes it
 MIN_STD = 1e-3  # a coordinate that barely moves in the data is not blown up by online noise
 
@@ -157,29 +157,27 @@ def _landmark_indices(annotation) -> list[int]:
 
 
 class LandmarkOracle:
-    """Ground-truth 2D landmarks of the sim, lifted like the pipeline lifts tracked points: an oracle
-    in place of correspondence + tracking, for benchmarks."""
+    """The sim's ground-truth landmarks in place of correspondence + tracking + lifting: their exact
+    3D positions (`observation.landmarks_3d`, camera frame, hidden or not), in the pipeline's frame.
+    The upper bound of the propagation, for benchmarks; train it on a dataset whose keypoints are the
+    same ground truth (benchmarks/make_oracle_dataset.py)."""
 
     def __init__(self, annotation, settings):
         self.index, self.settings = _landmark_indices(annotation), settings
-        self.reset()
 
     def reset(self) -> None:
-        self._last_3d: np.ndarray | None = None
+        pass
 
-    def __call__(self, landmarks_px, depth, intrinsics, world_from_camera) -> np.ndarray:
-        from lerobot_p3po.keypoints import lift_points
+    def __call__(self, landmarks_px, landmarks_3d, world_from_camera) -> np.ndarray:
+        from lerobot_p3po import geometry
 
-        pts = np.asarray(landmarks_px, np.float32).reshape(-1, 2)[self.index]
-        if self.settings.depth == "none":
+        if self.settings.depth == "none":  # the pipeline's 2D-only keypoints: (u, v, 0)
+            pts = np.asarray(landmarks_px, np.float32).reshape(-1, 2)[self.index]
             return np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1)
-        t = world_from_camera if self.settings.frame == "world" else None
-        p3, valid = lift_points(pts, depth, intrinsics, self.settings.depth_window, t)
-        if self._last_3d is not None:
-            p3[~valid] = self._last_3d[~valid]
-        p3 = np.nan_to_num(p3, nan=0.0)
-        self._last_3d = p3.copy()
-        return p3
+        p3 = np.asarray(landmarks_3d, np.float64).reshape(-1, 3)[self.index]
+        if self.settings.frame == "world":
+            p3 = geometry.camera_to_world(p3, world_from_camera)
+        return p3.astype(np.float32)
 
 
 # ---- the LeRobot policy -----------------------------------------------------------------------
@@ -293,15 +291,15 @@ class P3POPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def online_keypoints(self, batch: dict[str, Tensor]) -> Tensor:
         """Correspondence (first frame) / tracking + lifting on the env's camera -> (B, K*3) raw keypoints."""
-        b = batch[OBS_INTRINSICS].shape[0] if OBS_INTRINSICS in batch else batch[OBS_IMAGE].shape[0]
-        trackers = getattr(self, "_trackers", None)
-        if trackers is None or len(trackers) != b:
-            self._trackers = trackers = self._make_trackers(b)
-        settings = trackers[0].settings
-        lifts = settings.depth != "none"
-        # the pipeline may estimate depth from the image; the oracle always reads the camera's depth
-        needs_depth = settings.depth == "dataset" or (lifts and self.config.keypoints_source == "landmarks")
-        if needs_depth and OBS_DEPTH not in batch:
+        oracle = self.config.keypoints_source == "landmarks"
+        if oracle and (OBS_LANDMARKS_PX not in batch or OBS_LANDMARKS_3D not in batch):
+            raise P3POError(
+                "--policy.keypoints_source=landmarks needs an env with ground-truth landmarks "
+                "(observation.landmarks_px and landmarks_3d): use --env.type=xarm"
+            )
+        settings = self._pipeline_settings()
+        lifts = settings.depth != "none" and not oracle  # the oracle's points are 3D already
+        if lifts and settings.depth == "dataset" and OBS_DEPTH not in batch:
             raise P3POError(
                 "the policy lifts keypoints with the camera's depth but the env gives no observation.depth: "
                 "use --env.render_depth=true"
@@ -310,10 +308,15 @@ class P3POPolicy(PreTrainedPolicy):
             raise P3POError(
                 "the policy lifts keypoints to 3D but the env gives no observation.camera_intrinsics"
             )
-        if lifts and settings.frame == "world" and OBS_EXTRINSICS not in batch:
+        if settings.depth != "none" and settings.frame == "world" and OBS_EXTRINSICS not in batch:
             raise P3POError(
                 "the policy's keypoints are in the world frame but the env gives no camera_extrinsics"
             )
+
+        b = batch[OBS_LANDMARKS_PX if oracle else OBS_IMAGE].shape[0]
+        trackers = getattr(self, "_trackers", None)
+        if trackers is None or len(trackers) != b:
+            self._trackers = trackers = self._make_trackers(b)
 
         def arr(key, i, shape=None):
             if key not in batch:
@@ -324,12 +327,8 @@ class P3POPolicy(PreTrainedPolicy):
         out = []
         for i, tracker in enumerate(trackers):
             k, t, depth = arr(OBS_INTRINSICS, i, (3, 3)), arr(OBS_EXTRINSICS, i, (4, 4)), arr(OBS_DEPTH, i)
-            if self.config.keypoints_source == "landmarks":
-                if OBS_LANDMARKS_PX not in batch:
-                    raise P3POError(
-                        "--policy.keypoints_source=landmarks needs an env with landmarks (--env.type=xarm)"
-                    )
-                p3 = tracker(arr(OBS_LANDMARKS_PX, i), depth, k, t)
+            if oracle:
+                p3 = tracker(arr(OBS_LANDMARKS_PX, i), arr(OBS_LANDMARKS_3D, i), t)
             else:
                 rgb = (batch[OBS_IMAGE][i].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8)
                 p3 = tracker(rgb.cpu().numpy(), depth, k, t).points_3d
