@@ -114,6 +114,30 @@ def test_loss_masks_padding_and_predicts_every_position():
     assert torch.allclose(policy.forward(batch)[0], loss_pad)
 
 
+def test_history_stride_targets_and_deployment():
+    """history_stride=2: history positions are 2 frames apart in the dataset queries, the targets
+    and the deployed history alike."""
+    torch.manual_seed(0)
+    cfg = small_config(history_stride=2)
+    assert cfg.observation_delta_indices == [-6, -4, -2, 0]
+    assert cfg.action_delta_indices == list(range(-6, 3))  # every frame from the oldest to newest + chunk
+    policy = P3POPolicy(cfg).eval()
+    g = torch.Generator().manual_seed(1)
+    batch = {OBS_KEYPOINTS: torch.randn(2, 4, K * 3, generator=g), "action": torch.randn(2, 9, A, generator=g),
+             "action_is_pad": torch.zeros(2, 9, dtype=torch.bool)}
+    loss, _ = policy.forward(batch)
+    pred = policy.model(policy.point_features(batch[OBS_KEYPOINTS]))
+    want = torch.stack([((pred[:, i, j] - batch["action"][:, 2 * i + j]) ** 2).mean(-1)
+                        for i in range(4) for j in range(3)]).mean()
+    assert torch.allclose(loss, want, atol=1e-6)
+    # Deployed frame by frame, the history is every other frame, the first one repeated back in time.
+    frames = [torch.randn(1, K * 3, generator=g) for _ in range(5)]
+    chunks = [policy.predict_action_chunk({OBS_KEYPOINTS: f}) for f in frames]
+    padded = [frames[0]] * 6 + frames  # frames[-7:] spans the history at the last step
+    hist = torch.stack(padded[-7::2], 1)
+    assert torch.allclose(chunks[-1], policy.model(policy.point_features(hist))[:, -1], atol=1e-6)
+
+
 def test_graph_representation_is_translation_invariant():
     torch.manual_seed(0)
     policy = P3POPolicy(small_config(representation="graph")).eval()

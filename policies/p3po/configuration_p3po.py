@@ -33,6 +33,9 @@ class P3POConfig(PreTrainedConfig):
     # Inputs / outputs
     n_obs_steps: int = 10
     """Observation history length (timesteps the transformer sees, current one included)."""
+    history_stride: int = 1
+    """Frames between two history steps: the history spans (n_obs_steps - 1) * stride + 1 frames. The
+    paper's 10 steps at 5 Hz cover 2 s; at a 15 fps dataset, stride 3 covers the same time."""
     chunk_size: int = 10
     """Actions predicted at every history position (the current one and chunk_size - 1 ahead)."""
     n_action_steps: int = 1
@@ -72,7 +75,7 @@ class P3POConfig(PreTrainedConfig):
     pipeline: dict | None = None
     """The keypoint pipeline settings (dataclasses.asdict(PipelineSettings)), copied like the annotation."""
     train_threads: int = 0
-    """torch intra-op threads for training on CPU; 0: one per core but one (left to data loading)."""
+    """torch intra-op threads for training on CPU; 0: one per core (the in-memory data path is cheap)."""
     inference_threads: int = 1
     """torch intra-op threads for select_action on CPU (a 10-token model: more only add latency); 0: auto."""
 
@@ -92,7 +95,7 @@ class P3POConfig(PreTrainedConfig):
             raise P3POError(
                 f"unknown --policy.keypoints_source={self.keypoints_source}: use pipeline or landmarks"
             )
-        for name in ("n_obs_steps", "chunk_size", "n_action_steps", "n_layers", "n_heads"):
+        for name in ("n_obs_steps", "history_stride", "chunk_size", "n_action_steps", "n_layers", "n_heads"):
             if getattr(self, name) < 1:
                 raise P3POError(f"--policy.{name}={getattr(self, name)} must be at least 1")
         if self.n_action_steps > self.chunk_size:
@@ -174,12 +177,13 @@ class P3POConfig(PreTrainedConfig):
     # ---- LeRobot hooks -----------------------------------------------------------------------
     @property
     def observation_delta_indices(self) -> list[int]:
-        return list(range(1 - self.n_obs_steps, 1))
+        return list(range((1 - self.n_obs_steps) * self.history_stride, 1, self.history_stride))
 
     @property
     def action_delta_indices(self) -> list[int]:
-        # History position i (i = 0 the oldest) predicts the actions i .. i + chunk_size - 1.
-        return list(range(1 - self.n_obs_steps, self.chunk_size))
+        # History position i (i = 0 the oldest, at frame offset i * stride) predicts the actions of the
+        # chunk_size frames from its own frame on: every frame from the oldest one's to the newest's + chunk.
+        return list(range((1 - self.n_obs_steps) * self.history_stride, self.chunk_size))
 
     @property
     def reward_delta_indices(self) -> None:

@@ -204,8 +204,8 @@ class P3POPolicy(PreTrainedPolicy):
             self.kp_mean.copy_(torch.as_tensor(np.asarray(stats["mean"]), dtype=torch.float32).reshape(k3))
             self.kp_std.copy_(torch.as_tensor(np.asarray(stats["std"]), dtype=torch.float32).reshape(k3))
         self._pair_i, self._pair_j = torch.triu_indices(k, k, offset=1)
-        # 0 = auto: all cores but one, left to the data loader's workers (or the sim at deployment);
-        # OpenMP threads that compete with busy processes for a core wait on each other at every op.
+        # inference_threads=0 (auto): all cores but one, left to the sim; OpenMP threads that compete
+        # with a busy process for a core wait on each other at every op.
         self._auto_threads = max(1, _TORCH_DEFAULT_THREADS - 1)
         self.reset()
 
@@ -239,12 +239,14 @@ class P3POPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if OBS_KEYPOINTS not in batch:
             raise P3POError(f"the batch has no {OBS_KEYPOINTS}: run `lerobot-p3po propagate` on the dataset")
-        self._set_threads(self.config.train_threads or self._auto_threads)
+        self._set_threads(self.config.train_threads or _TORCH_DEFAULT_THREADS)
         x = self.point_features(batch[OBS_KEYPOINTS], batch.get(OBS_STATE))  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
         c = self.config.chunk_size
-        target = batch[ACTION].unfold(1, c, 1).transpose(-1, -2)  # (B, T, C, A): position i, slot j -> i + j
-        valid = ~batch["action_is_pad"].unfold(1, c, 1)  # (B, T, C)
+        s = self.config.history_stride
+        # (B, T, C, A): position i, slot j -> action i * stride + j
+        target = batch[ACTION].unfold(1, c, 1)[:, ::s].transpose(-1, -2)
+        valid = ~batch["action_is_pad"].unfold(1, c, 1)[:, ::s]  # (B, T, C)
         obs_pad = batch.get(f"{OBS_KEYPOINTS}_is_pad")
         if obs_pad is not None:  # a history position before the episode's start is a copy: no target
             valid = valid & ~obs_pad[..., None]
@@ -255,7 +257,8 @@ class P3POPolicy(PreTrainedPolicy):
     # ---- deployment -------------------------------------------------------------------------
     def reset(self) -> None:
         """New episode: empty history, queue and ensembler; correspondence runs again on the next frame."""
-        self._history: Tensor | None = None  # (B, T, w) encoded steps (the encoder is per step)
+        self._frames: Tensor | None = None  # (B, span, w) encoded frames (the encoder is per step)
+        self._history: Tensor | None = None  # (B, T, w) every history_stride-th of them
         self._queue: deque = deque(maxlen=self.config.n_action_steps)
         self._ensembler = (
             TemporalEnsembler(self.config.temporal_ensemble_coeff, self.config.chunk_size)
@@ -340,11 +343,13 @@ class P3POPolicy(PreTrainedPolicy):
         is; otherwise the keypoints are computed online from the camera (or the sim's landmarks)."""
         kp = batch[OBS_KEYPOINTS] if OBS_KEYPOINTS in batch else self.online_keypoints(batch)
         x = self.model.encoder(self.point_features(kp, batch.get(OBS_STATE)))  # (B, w)
-        if self._history is None or self._history.shape[0] != x.shape[0]:
+        span = (self.config.n_obs_steps - 1) * self.config.history_stride + 1
+        if self._frames is None or self._frames.shape[0] != x.shape[0]:
             # The first step is repeated back in time, as the dataset pads histories at an episode start.
-            self._history = x[:, None].repeat(1, self.config.n_obs_steps, 1)
+            self._frames = x[:, None].repeat(1, span, 1)  # (B, span, w): every frame the history spans
         else:
-            self._history = torch.cat([self._history[:, 1:], x[:, None]], dim=1)
+            self._frames = torch.cat([self._frames[:, 1:], x[:, None]], dim=1)
+        self._history = self._frames[:, :: self.config.history_stride]  # (B, T, w), the newest last
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
