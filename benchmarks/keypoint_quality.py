@@ -4,14 +4,11 @@
         [--correspondence classical --tracker classical] [--cache outputs/bench/keypoint_rollouts] \
         [--json outputs/bench/keypoint_quality.json]
 
-One annotation, from the ground truth of frame 0 of the seed-0 in-domain episode (every landmark a
-person can click: the right fingertip is always hidden), is propagated by the KeypointPipeline
-(correspondence on frame 0, online tracking after, depth from the sim for lifting and occlusion)
-onto expert episodes of:
-  in_domain    the annotated scene (other seeds)
-  new_colour   a purple cube (the annotation saw a teal one)
-  small_cube   cube half-size 2.8 cm (annotated: 3.5 cm)
-  distractors  two extra cubes of other colours near the cube
+One annotation, from the ground truth of frame 0 of the seed-0 in-domain episode (the benchmark's 6
+points, NAMES), is propagated by the KeypointPipeline (correspondence on frame 0, online tracking
+after, depth from the sim for lifting and occlusion) onto expert episodes of every condition of the
+success table (VARIANTS): in-domain (other seeds), spawn range x2, an orange and a purple cube (the
+annotation saw a teal one), a 2.5 cm cube (annotated: 3.5 cm), 2 and 4 distractor cubes.
 Metrics are score-keypoints' own (lerobot_p3po.score.metrics): on frames where the landmark is
 visible, median / p90 px and the shares within 3 and 5 px; TAP-Vid delta_avg, occlusion accuracy
 and average Jaccard; the first frame (correspondence only) apart. Speeds: correspondence seconds
@@ -42,15 +39,21 @@ from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv
 from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings
 from lerobot_p3po.score import metrics
 
-NAMES = [n for n in LANDMARK_NAMES if n != "right_fingertip"]
+# The benchmark's point set (benchmarks/run_all.sh, the policy's input).
+NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip", "right_fingertip",
+         "gripper_center"]
 SEL = [LANDMARK_NAMES.index(n) for n in NAMES]
+# The success table's evaluation conditions (benchmarks/success_table.py), as env arguments.
 VARIANTS = {
     "in_domain": {},
-    "new_colour": {"cube_rgba": [0.6, 0.2, 0.8, 1.0]},
-    "small_cube": {"cube_half_size": 0.028},
-    "distractors": {"num_distractors": 2},
+    "spatial_x2": {"cube_xy_range": 0.10},
+    "new_colour_orange": {"cube_rgba": [0.9, 0.5, 0.1, 1.0]},
+    "new_colour_purple": {"cube_rgba": [0.55, 0.25, 0.8, 1.0]},
+    "new_size_small": {"cube_half_size": 0.025},
+    "distractors_2": {"num_distractors": 2},
+    "distractors_4": {"num_distractors": 4},
 }
-SEED0 = {"in_domain": 1000, "new_colour": 2000, "small_cube": 3000, "distractors": 4000}
+SEED0 = {v: 1000 * (i + 1) for i, v in enumerate(VARIANTS)}
 GRASP_STEPS = 40
 
 

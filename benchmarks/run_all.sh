@@ -9,7 +9,7 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 BIN=.venv/bin
 OUT=${BENCH_OUT:-benchmarks/out}
-TRAIN_MINUTES=${TRAIN_MINUTES:-12}
+TRAIN_MINUTES=${TRAIN_MINUTES:-13}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
 POINTS=cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,right_fingertip,gripper_center
@@ -26,8 +26,8 @@ POINTS=cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,righ
 # 2. The oracle's training set: the same episodes with the ground-truth 3D landmarks as keypoints.
 [ -d "$OUT/xarm_lift_oracle" ] || $PY benchmarks/make_oracle_dataset.py "$OUT/xarm_lift_kp" "$OUT/xarm_lift_oracle"
 
-# 3. Training: every method gets the same wall-clock budget, TRAIN_MINUTES (steps from the rates
-#    lerobot-train logged on this machine: p3po ~7 steps/s at batch 64, the small ACT ~S_ACT steps/s).
+# 3. Training budget: p3po trains P3PO_STEPS steps (~TRAIN_MINUTES here); the image baseline trains
+#    for the same TRAIN_MINUTES of wall clock (stopped then, its last checkpoint kept).
 train() {  # name, steps, extra flags...
   local name=$1 steps=$2; shift 2
   [ -d "$OUT/train_$name/checkpoints/last" ] && return
@@ -37,34 +37,50 @@ train() {  # name, steps, extra flags...
     --batch_size="${BATCH:-64}" --steps="$steps" --save_freq="$steps" --log_freq=250 --output_dir="$OUT/train_$name" "$@" \
     > "$OUT/train_$name.log" 2>&1
 }
-P3PO_STEPS=${P3PO_STEPS:-$((TRAIN_MINUTES * 60 * 7))}
-ACT_STEPS=${ACT_STEPS:-$((TRAIN_MINUTES * 60 * ${S_ACT_X100:-100} / 100))}
+train_for() {  # name, minutes, extra flags...: as many steps as fit (a checkpoint every SAVE steps)
+  local name=$1 minutes=$2; shift 2
+  [ -d "$OUT/train_$name/checkpoints/last" ] && return
+  rm -rf "$OUT/train_$name"
+  echo "[bench] training $name for $minutes min"
+  timeout -s INT -k 60 "${minutes}m" $BIN/lerobot-train --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false \
+    --num_workers=0 --batch_size="${BATCH:-64}" --steps=1000000 --save_freq="${SAVE:-100}" --log_freq=50 \
+    --output_dir="$OUT/train_$name" "$@" > "$OUT/train_$name.log" 2>&1 || true
+  [ -d "$OUT/train_$name/checkpoints/last" ] || { echo "[bench] $name saved no checkpoint"; exit 1; }
+}
+P3PO_STEPS=${P3PO_STEPS:-5000}  # ~12.5 min at the ~6.7 steps/s lerobot-train logs here (batch 64)
 KP=(--dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp")
-train p3po "$P3PO_STEPS" --policy.type=p3po "${KP[@]}"
-train p3po_oracle "$P3PO_STEPS" --policy.type=p3po --policy.keypoints_source=landmarks \
-  --dataset.repo_id=local/xarm_lift_oracle --dataset.root="$OUT/xarm_lift_oracle"
-train p3po_graph "$P3PO_STEPS" --policy.type=p3po --policy.representation=graph "${KP[@]}"
-BATCH=8 train act "$ACT_STEPS" --policy.type=act --dataset.repo_id=local/xarm_lift_rgb --dataset.root="$OUT/xarm_lift_rgb" \
+# The paper's history: 10 steps at 5 Hz (2 s); the sim records at 15 fps, so every 3rd frame.
+P3PO=(--policy.type=p3po --policy.history_stride="${STRIDE:-3}")
+
+# 4. Each method is trained, then evaluated (most important first, so a cut-short run still has the
+#    headline). Success: 50 in-domain episodes for P3-PO (issue 4's target), 30 per other cell, fixed
+#    seeds from 1000, two lerobot-eval processes at once (one core each).
+CK=checkpoints/last/pretrained_model
+ST="$PY benchmarks/success_table.py --out $OUT/success --jobs 2"
+THREE=in_domain,new_colour_purple,distractors_2
+train p3po "$P3PO_STEPS" "${P3PO[@]}" "${KP[@]}"
+$ST --n_episodes=50 --conditions in_domain --methods "p3po=$OUT/train_p3po/$CK"
+$ST --n_episodes=30 --conditions new_colour_purple,distractors_2,spatial_x2,new_colour_orange,new_size_small,distractors_4 \
+  --methods "p3po=$OUT/train_p3po/$CK"
+BATCH=8 train_for act "$TRAIN_MINUTES" --policy.type=act --dataset.repo_id=local/xarm_lift_rgb --dataset.root="$OUT/xarm_lift_rgb" \
   --policy.pretrained_backbone_weights=null --policy.dim_model=64 --policy.dim_feedforward=256 \
   --policy.n_encoder_layers=1 --policy.n_decoder_layers=1 --policy.use_vae=false --policy.chunk_size=10 \
   --policy.n_action_steps=10
-[ -z "${WITH_STATE:-}" ] || train p3po_state "$P3PO_STEPS" --policy.type=p3po --policy.use_state=true "${KP[@]}"
-
-# 4. The success table: 50 in-domain episodes for P3-PO (issue 4's target), 30 per other cell, fixed
-#    seeds from 1000; two lerobot-eval processes at once (one core each).
-CK=checkpoints/last/pretrained_model
-ST="$PY benchmarks/success_table.py --out $OUT/success --jobs 2"
-$ST --n_episodes=50 --conditions in_domain --methods "p3po=$OUT/train_p3po/$CK"
-$ST --n_episodes=30 --conditions spatial_x2,new_colour_orange,new_colour_purple,new_size_small,distractors_2,distractors_4 \
-  --methods "p3po=$OUT/train_p3po/$CK"
-THREE=in_domain,new_colour_purple,distractors_2
-$ST --n_episodes=30 --conditions $THREE --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK" \
-  "p3po_graph=$OUT/train_p3po_graph/$CK" "act=$OUT/train_act/$CK::--env.render_depth=false"
-[ -z "${WITH_STATE:-}" ] || $ST --n_episodes=30 --conditions $THREE --methods "p3po_state=$OUT/train_p3po_state/$CK"
+$ST --n_episodes=30 --conditions $THREE --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
+train p3po_oracle "$P3PO_STEPS" "${P3PO[@]}" --policy.keypoints_source=landmarks \
+  --dataset.repo_id=local/xarm_lift_oracle --dataset.root="$OUT/xarm_lift_oracle"
+$ST --n_episodes=30 --conditions $THREE --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK"
+train p3po_graph "$P3PO_STEPS" "${P3PO[@]}" --policy.representation=graph "${KP[@]}"
+$ST --n_episodes=30 --conditions ${GRAPH_CONDITIONS:-$THREE} --methods "p3po_graph=$OUT/train_p3po_graph/$CK"
+if [ -n "${WITH_STATE:-}" ]; then
+  train p3po_state "$P3PO_STEPS" "${P3PO[@]}" --policy.use_state=true "${KP[@]}"
+  $ST --n_episodes=30 --conditions $THREE --methods "p3po_state=$OUT/train_p3po_state/$CK"
+fi
 
 # 5. Keypoint quality of the propagation on every evaluation condition (ground truth of the sim).
-$PY benchmarks/keypoint_quality.py --cache "$OUT/keypoint_rollouts" --json "$OUT/keypoint_quality.json" \
+$PY benchmarks/keypoint_quality.py --episodes "${KQ_EPISODES:-30}" --variant_episodes "${KQ_VARIANT_EPISODES:-10}" \
+  --cache "$OUT/keypoint_rollouts" --json "$OUT/keypoint_quality.json" \
   || echo "keypoint benchmark failed (see above)"
 
-# 5. Speed, each figure a ratio measured in one run.
+# 6. Speed, each figure a ratio measured in one run.
 $PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" | tee "$OUT/speed.txt"

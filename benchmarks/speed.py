@@ -52,13 +52,15 @@ def act_policy() -> ACTPolicy:
     return ACTPolicy(cfg)
 
 
-def train_rate(policy, batch: dict, steps: int) -> float:
+def train_rate(policy, batch: dict, steps: int, amp: bool = False) -> float:
+    """Updates per second; amp: bf16 autocast, what `--policy.use_amp=true` makes lerobot-train do."""
     policy.train()
     opt = torch.optim.AdamW(policy.parameters(), lr=1e-4, weight_decay=1e-4)
     for i in range(steps + 2):  # two warm-up steps
         if i == 2:
             t = time.perf_counter()
-        loss, _ = policy.forward(batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            loss, _ = policy.forward(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -131,6 +133,7 @@ def main() -> None:
         "action_is_pad": torch.zeros(b, t_obs - 1 + c, dtype=torch.bool),
     }
     p_rate = train_rate(pol, p_batch, a.steps * 10)
+    p_rate_amp = train_rate(p3po_policy(), p_batch, a.steps * 10, amp=True)
     act = act_policy()
     torch.set_num_threads(2)  # ACT is conv-heavy: give it both cores
     a_batch = {
@@ -141,6 +144,9 @@ def main() -> None:
     }
     a_rate = train_rate(act, a_batch, max(a.steps // 10, 2))
     print(f"training at batch {b}: p3po {p_rate:.1f} steps/s, act {a_rate:.3f} steps/s -> {p_rate / a_rate:.0f}x")
+    a_rate_amp = train_rate(act, a_batch, max(a.steps // 10, 2), amp=True)
+    print(f"training at batch {b}, bf16 autocast (--policy.use_amp=true): p3po {p_rate_amp:.1f} steps/s, "
+          f"act {a_rate_amp:.3f} steps/s -> {p_rate_amp / a_rate_amp:.0f}x")
 
     pol.eval()
     pol.reset()

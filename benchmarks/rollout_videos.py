@@ -1,0 +1,104 @@
+"""Overlay videos of a trained P3-PO policy in the sim: one success and one failure, with the points
+the policy saw (tracked online, a colour per point, hollow when flagged hidden) and the sim's
+ground-truth landmarks as crosses. The same loop as lerobot-eval (its processors, select_action).
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/rollout_videos.py --policy CKPT [--seed 1000] \
+        [--tries 10] [--env '{"num_distractors": 2}'] [--out benchmarks/figures]
+
+Writes <out>/<name>_success.mp4, <name>_failure.mp4 and a contact sheet <name>_rollouts.png
+(6 frames of each), from the first success and the first failure among seeds seed .. seed+tries-1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from lerobot.envs.utils import preprocess_observation
+from lerobot.policies.factory import make_pre_post_processors
+
+import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm)
+from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy
+from lerobot_p3po.visualize import draw, write_mp4
+
+
+class Recording:
+    """Wraps the policy's keypoint pipeline to keep the last frame's 2D points and flags."""
+
+    def __init__(self, inner):
+        self.inner, self.last = inner, None
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def __call__(self, *args):
+        self.last = self.inner(*args)
+        return self.last
+
+
+def rollout(policy, pre, post, env: XarmLiftEnv, seed: int, max_steps: int = 250) -> tuple[bool, list]:
+    policy.reset()
+    policy._trackers = [Recording(t) for t in policy._make_trackers(1)]
+    labels = policy._annotation().labels
+    idx = [LANDMARK_NAMES.index(n) for n in (policy._annotation().landmarks or [])]
+    obs, _ = env.reset(seed=seed)
+    frames = []
+    for _ in range(max_steps):
+        batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [env.task_description]})
+        with torch.inference_mode():
+            action = post(policy.select_action(batch))
+        kp = policy._trackers[0].last
+        gt = obs["landmarks_px"].reshape(-1, 2)[idx] if idx else None
+        frames.append(draw(obs["pixels"], kp.points_2d, kp.visible, labels, gt, scale=3))
+        obs, _, terminated, truncated, info = env.step(action[0].cpu().numpy())
+        if terminated or truncated:
+            return bool(info["is_success"]), frames
+    return False, frames
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", required=True, help="a P3-PO checkpoint (pretrained_model directory)")
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--tries", type=int, default=10)
+    p.add_argument("--env", default="{}", help="XarmLiftEnv arguments as JSON, e.g. '{\"num_distractors\": 2}'")
+    p.add_argument("--name", default="p3po")
+    p.add_argument("--out", default="benchmarks/figures")
+    a = p.parse_args()
+    policy = P3POPolicy.from_pretrained(a.policy).eval()
+    if policy.config.keypoints_source != "pipeline":
+        raise SystemExit("rollout videos show the pipeline's tracked points: use a pipeline checkpoint")
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=a.policy,
+                                         preprocessor_overrides={"device_processor": {"device": "cpu"}})
+    env = XarmLiftEnv(**json.loads(a.env))
+    found: dict[str, tuple[int, list]] = {}
+    for seed in range(a.seed, a.seed + a.tries):
+        ok, frames = rollout(policy, pre, post, env, seed)
+        kind = "success" if ok else "failure"
+        print(f"seed {seed}: {kind} after {len(frames)} steps", flush=True)
+        found.setdefault(kind, (seed, frames))
+        if len(found) == 2:
+            break
+    env.close()
+    out = Path(a.out)
+    rows = []
+    for kind, (seed, frames) in sorted(found.items(), reverse=True):
+        path = out / f"{a.name}_{kind}.mp4"
+        write_mp4(frames, path, fps=15)
+        print(f"wrote {path} (seed {seed}, {len(frames)} frames)")
+        pick = np.linspace(0, len(frames) - 1, 6).astype(int)
+        row = np.concatenate([cv2.resize(frames[i], (224, 224), interpolation=cv2.INTER_AREA) for i in pick], 1)
+        cv2.putText(row, f"{kind} (seed {seed})", (6, 216), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+        rows.append(row)
+    sheet = out / f"{a.name}_rollouts.png"
+    cv2.imwrite(str(sheet), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
+    print(f"wrote {sheet}")
+
+
+if __name__ == "__main__":
+    main()
