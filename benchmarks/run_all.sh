@@ -67,20 +67,21 @@ BATCH=8 train_for act "$TRAIN_MINUTES" --policy.type=act --dataset.repo_id=local
   --policy.n_encoder_layers=1 --policy.n_decoder_layers=1 --policy.use_vae=false --policy.chunk_size=10 \
   --policy.n_action_steps=10
 $ST --n_episodes=30 --conditions $THREE --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
+# 5. Speed, each figure a ratio measured in one run (on the idle machine, between trainings).
+$PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" | tee "$OUT/speed.txt"
 train p3po_oracle "$P3PO_STEPS" "${P3PO[@]}" --policy.keypoints_source=landmarks \
   --dataset.repo_id=local/xarm_lift_oracle --dataset.root="$OUT/xarm_lift_oracle"
 $ST --n_episodes=30 --conditions $THREE --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK"
-train p3po_graph "$P3PO_STEPS" "${P3PO[@]}" --policy.representation=graph "${KP[@]}"
-$ST --n_episodes=30 --conditions ${GRAPH_CONDITIONS:-$THREE} --methods "p3po_graph=$OUT/train_p3po_graph/$CK"
 if [ -n "${WITH_STATE:-}" ]; then
   train p3po_state "$P3PO_STEPS" "${P3PO[@]}" --policy.use_state=true "${KP[@]}"
   $ST --n_episodes=30 --conditions $THREE --methods "p3po_state=$OUT/train_p3po_state/$CK"
 fi
 
-# 5. Keypoint quality of the propagation on every evaluation condition (ground truth of the sim).
+# 6. Keypoint quality of the propagation on every evaluation condition (ground truth of the sim).
 $PY benchmarks/keypoint_quality.py --episodes "${KQ_EPISODES:-30}" --variant_episodes "${KQ_VARIANT_EPISODES:-10}" \
   --cache "$OUT/keypoint_rollouts" --json "$OUT/keypoint_quality.json" \
   || echo "keypoint benchmark failed (see above)"
 
-# 6. Speed, each figure a ratio measured in one run.
-$PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" | tee "$OUT/speed.txt"
+# 7. The graph representation against points.
+train p3po_graph "$P3PO_STEPS" "${P3PO[@]}" --policy.representation=graph "${KP[@]}"
+$ST --n_episodes=30 --conditions ${GRAPH_CONDITIONS:-$THREE} --methods "p3po_graph=$OUT/train_p3po_graph/$CK"
