@@ -42,7 +42,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--output_dir", default="outputs/demo")
     p.add_argument("--num_episodes", type=int, default=10)
-    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--eval_episodes", type=int, default=10)
     p.add_argument("--points", default=DEFAULT_POINTS)
     a = p.parse_args()
@@ -77,7 +77,9 @@ def main() -> None:
     if (train / "checkpoints" / "last").exists() is False and train.exists():
         shutil.rmtree(train)  # lerobot-train refuses an existing output_dir without a finished run
     stage("train p3po", train / "checkpoints" / "last", [
-        str(BIN / "lerobot-train"), "--policy.type=p3po", "--dataset.repo_id=local/xarm_lift_kp",
+        # history_stride=3: the paper's 10-step history at 5 Hz, from the sim's 15 fps (benchmarks/RESULTS.md)
+        str(BIN / "lerobot-train"), "--policy.type=p3po", "--policy.history_stride=3",
+        "--dataset.repo_id=local/xarm_lift_kp",
         f"--dataset.root={kp}", "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false",
         f"--steps={a.steps}", "--batch_size=64", "--num_workers=0", f"--save_freq={a.steps}",
         "--log_freq=200", f"--output_dir={train}"])
