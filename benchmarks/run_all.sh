@@ -66,7 +66,8 @@ BATCH=8 train_for act "$TRAIN_MINUTES" --policy.type=act --dataset.repo_id=local
   --policy.pretrained_backbone_weights=null --policy.dim_model=64 --policy.dim_feedforward=256 \
   --policy.n_encoder_layers=1 --policy.n_decoder_layers=1 --policy.use_vae=false --policy.chunk_size=10 \
   --policy.n_action_steps=10
-$ST --n_episodes=30 --conditions $THREE --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
+# one thread per lerobot-eval: two processes with two threads each on two cores run ~3x slower
+OMP_NUM_THREADS=1 $ST --n_episodes=30 --conditions $THREE --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
 # 5. Speed, each figure a ratio measured in one run (on the idle machine, between trainings).
 $PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" | tee "$OUT/speed.txt"
 train p3po_oracle "$P3PO_STEPS" "${P3PO[@]}" --policy.keypoints_source=landmarks \
