@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The whole benchmark suite (issue 5), resumable: every stage skips what it already produced.
 # Run in the background:  nohup make bench > benchmarks/out/bench.log 2>&1 &
-# Budget on the idle 2-core CPU, estimated from this session's stage timings (the suite has not
-# yet run end to end): recording ~6 min, propagation ~3 min, four trainings of TRAIN_MINUTES
-# (default 15), 20 evaluation cells of 30 episodes at ~5-7 min each: ~3 h.
+# Budget, measured stage by stage on 2026-12-14 on the idle 2-core Xeon (benchmarks/RESULTS.md):
+# recording 5 min, propagation 1 min, each P3-PO training ~13 min (5000 steps), ACT 13 min (the
+# same wall clock), evaluation cells 4-7.5 min each, two at once, keypoint quality 6 min, speed
+# 2 min: ~2 h 10 min in all, with the graph stage (trained, not evaluated, in that session) estimated.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
