@@ -55,6 +55,27 @@ def test_landmark_depth_matches_rendered_depth(env):
         assert abs(d - cam[i, 2]) < 0.003, (seed, d, cam[i, 2])
 
 
+def test_fingertips_are_visible_surface_points_that_follow_the_fingers(env):
+    """Fingertip landmarks lie on the finger's rendered surface (visible at reset, their depth that
+    of the render) and move with the finger: closing the gripper brings them together, and
+    landmarks_3d is landmarks_camera()."""
+    obs, _ = env.reset(seed=0)
+    tips = [LANDMARK_NAMES.index("left_fingertip"), LANDMARK_NAMES.index("right_fingertip")]
+    px = obs["landmarks_px"].reshape(-1, 2)
+    cam = obs["landmarks_3d"].reshape(-1, 3)
+    np.testing.assert_allclose(cam, env.landmarks_camera(), atol=1e-5)
+    for i in tips:
+        assert obs["landmarks_visible"][i] == 1.0, LANDMARK_NAMES[i]
+        u, v = np.round(px[i]).astype(int)
+        window = obs["depth"][v - 1 : v + 2, u - 1 : u + 2, 0]
+        assert np.abs(window - cam[i, 2]).min() < 0.01, (LANDMARK_NAMES[i], window, cam[i, 2])
+    gap_open = np.linalg.norm(cam[tips[0]] - cam[tips[1]])
+    for _ in range(30):
+        obs, *_ = env.step(np.array([0.0, 0.0, 0.0, 1.0], np.float32))  # close, stay in place
+    cam = obs["landmarks_3d"].reshape(-1, 3)
+    assert np.linalg.norm(cam[tips[0]] - cam[tips[1]]) < gap_open - 0.005
+
+
 def test_intrinsics_and_extrinsics_match_rendered_geometry(env):
     """Back-projecting the rendered depth of table pixels with K and world_from_camera lands on
     the table's top plane, and projecting the cube's centre lands on the cube's pixels."""
