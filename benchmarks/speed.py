@@ -53,7 +53,8 @@ def act_policy() -> ACTPolicy:
 
 
 def train_rate(policy, batch: dict, steps: int, amp: bool = False) -> float:
-    """Updates per second; amp: bf16 autocast, what `--policy.use_amp=true` makes lerobot-train do."""
+    """Updates per second; amp: inside plain torch.autocast(bf16). LeRobot's own --policy.use_amp=true
+    route (accelerate's mixed precision) measured far slower in lerobot-train: see RESULTS.md."""
     policy.train()
     opt = torch.optim.AdamW(policy.parameters(), lr=1e-4, weight_decay=1e-4)
     for i in range(steps + 2):  # two warm-up steps
@@ -145,7 +146,7 @@ def main() -> None:
     a_rate = train_rate(act, a_batch, max(a.steps // 10, 2))
     print(f"training at batch {b}: p3po {p_rate:.1f} steps/s, act {a_rate:.3f} steps/s -> {p_rate / a_rate:.0f}x")
     a_rate_amp = train_rate(act, a_batch, max(a.steps // 10, 2), amp=True)
-    print(f"training at batch {b}, bf16 autocast (--policy.use_amp=true): p3po {p_rate_amp:.1f} steps/s, "
+    print(f"training at batch {b}, torch.autocast bf16: p3po {p_rate_amp:.1f} steps/s, "
           f"act {a_rate_amp:.3f} steps/s -> {p_rate_amp / a_rate_amp:.0f}x")
 
     pol.eval()
