@@ -193,9 +193,9 @@ class XarmLiftEnv(gym.Env):
         m, d = self.model, self.data
         cam = d.cam_xpos[self._cam]
         bodies, local = [], []
+        mesh_geom = mujoco.mjtGeom.mjGEOM_MESH
         for finger, site in (("left_finger", "ee"), ("right_finger", "ee_2")):
             b = m.body(finger).id
-            mesh_geom = mujoco.mjtGeom.mjGEOM_MESH
             g = next(i for i in range(m.ngeom) if m.geom_bodyid[i] == b and m.geom_type[i] == mesh_geom)
             mesh = m.geom_dataid[g]
             v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]

@@ -258,7 +258,6 @@ class P3POPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """New episode: empty history, queue and ensembler; correspondence runs again on the next frame."""
         self._frames: Tensor | None = None  # (B, span, w) encoded frames (the encoder is per step)
-        self._history: Tensor | None = None  # (B, T, w) every history_stride-th of them
         self._queue: deque = deque(maxlen=self.config.n_action_steps)
         self._ensembler = (
             TemporalEnsembler(self.config.temporal_ensemble_coeff, self.config.chunk_size)
@@ -271,7 +270,9 @@ class P3POPolicy(PreTrainedPolicy):
     def _pipeline_settings(self):
         from lerobot_p3po.keypoints import PipelineSettings
 
-        return PipelineSettings(**(self.config.pipeline or {})).validate()
+        if getattr(self, "_settings", None) is None:  # the config does not change: validate it once
+            self._settings = PipelineSettings(**(self.config.pipeline or {})).validate()
+        return self._settings
 
     def _annotation(self):
         from lerobot_p3po.annotation import Annotation
@@ -349,7 +350,6 @@ class P3POPolicy(PreTrainedPolicy):
             self._frames = x[:, None].repeat(1, span, 1)  # (B, span, w): every frame the history spans
         else:
             self._frames = torch.cat([self._frames[:, 1:], x[:, None]], dim=1)
-        self._history = self._frames[:, :: self.config.history_stride]  # (B, T, w), the newest last
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -357,7 +357,8 @@ class P3POPolicy(PreTrainedPolicy):
         self.eval()
         self._set_threads(self.config.inference_threads or self._auto_threads)
         self._observe(batch)
-        return self.model.act(self.model.attend(self._history, last_only=True)[:, -1])
+        history = self._frames[:, :: self.config.history_stride]  # (B, T, w), the newest last
+        return self.model.act(self.model.attend(history, last_only=True)[:, -1])
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
