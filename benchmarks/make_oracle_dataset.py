@@ -14,10 +14,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
 from lerobot.datasets.dataset_tools import modify_features
-from lerobot.datasets.io_utils import load_stats, write_stats
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot_p3po.processors.propagate import write_column_stats
 
 from lerobot_p3po import geometry
 from lerobot_p3po.env import LANDMARK_NAMES
@@ -53,10 +52,7 @@ def main(src: Path, dst: Path) -> None:
     stripped = modify_features(ds, remove_features=[KP], output_dir=tmp / "stripped", repo_id="local/oracle_tmp")
     modify_features(stripped, add_features={KP: (values, feat)}, output_dir=tmp / "dataset",
                     repo_id=f"local/{dst.name}")
-    stats = load_stats(tmp / "dataset") or {}
-    stats.update(aggregate_stats([compute_episode_stats({KP: values[eps == e]}, {KP: feat})
-                                  for e in np.unique(eps)]))
-    write_stats(stats, tmp / "dataset")
+    write_column_stats(tmp / "dataset", {KP: values}, {KP: feat}, eps)
     (tmp / "dataset").rename(dst)
     shutil.rmtree(tmp)
     print(f"wrote {dst}: {KP} = ground-truth {', '.join(ann['landmarks'])}")

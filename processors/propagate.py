@@ -304,10 +304,20 @@ Train a point policy: `lerobot-train --dataset.repo_id={cfg.output.repo_id} --po
     (root / "README.md").write_text(text)
 
 
-def propagate(cfg: PropagateConfig) -> Path:
+def write_column_stats(root: Path, values: dict[str, np.ndarray], feats: dict[str, dict], eps: np.ndarray) -> None:
+    """Adds the statistics of new columns (values per row, `eps` the rows' episodes) to root's
+    stats.json: dataset_tools copies the source's statistics and computes none for added columns."""
     from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
-    from lerobot.datasets.dataset_tools import modify_features
     from lerobot.datasets.io_utils import load_stats, write_stats
+
+    ep_stats = [compute_episode_stats({n: values[n][eps == e] for n in feats}, feats) for e in np.unique(eps)]
+    stats = load_stats(root) or {}
+    stats.update(aggregate_stats(ep_stats))
+    write_stats(stats, root)
+
+
+def propagate(cfg: PropagateConfig) -> Path:
+    from lerobot.datasets.dataset_tools import modify_features
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     src, dst, info, ann, settings, camera = check_inputs(cfg)
@@ -370,14 +380,7 @@ def propagate(cfg: PropagateConfig) -> Path:
                           output_dir=assembled, repo_id=cfg.output.repo_id or f"local/{dst.name}")
     del new
 
-    # Statistics of the new columns (dataset_tools copies the source's, computes none for new ones).
-    ep_stats = []
-    for ep in episodes:
-        sel = eps == ep
-        ep_stats.append(compute_episode_stats({n: values[n][sel] for n in feats}, feats))
-    stats = load_stats(assembled) or {}
-    stats.update(aggregate_stats(ep_stats))
-    write_stats(stats, assembled)
+    write_column_stats(assembled, values, feats, eps)
     write_card(assembled, cfg, ann, settings, json.loads((assembled / "meta" / "info.json").read_text()), src_repo)
     assembled.rename(dst)
     shutil.rmtree(partial)
