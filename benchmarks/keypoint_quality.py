@@ -40,8 +40,7 @@ from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings
 from lerobot_p3po.score import metrics
 
 # The benchmark's point set (benchmarks/run_all.sh, the policy's input).
-NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip", "right_fingertip",
-         "gripper_center"]
+NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip", "right_fingertip"]
 SEL = [LANDMARK_NAMES.index(n) for n in NAMES]
 # The success table's evaluation conditions (benchmarks/success_table.py), as env arguments.
 VARIANTS = {

@@ -13,7 +13,8 @@ OUT=${BENCH_OUT:-benchmarks/out}
 TRAIN_MINUTES=${TRAIN_MINUTES:-13}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
-POINTS=cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,right_fingertip,gripper_center
+# Points on surfaces only: the free-space gripper_center has no appearance to track and no depth to read.
+POINTS=cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,right_fingertip
 
 # 1. 30 in-domain demonstrations (seeds 0, 1, ...), their keypoints, and the image-only copy.
 [ -d "$OUT/xarm_lift" ] || $BIN/lerobot-p3po record --env.type=xarm --dataset.repo_id=local/xarm_lift \

@@ -21,9 +21,10 @@ import time
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
-# The demo's click: two cube corners and the centre of its top face, and the gripper's fingertips
-# and centre (the policy then sees where the gripper is without proprioception, as in the paper).
-DEFAULT_POINTS = "cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,right_fingertip,gripper_center"
+# The demo's click: two cube corners and the centre of its top face, and a point on each finger
+# (the policy then sees where the gripper is, and how open, without proprioception, as in the paper).
+# Points on surfaces only: a free-space point (gripper_center) has nothing to track or lift.
+DEFAULT_POINTS = "cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,right_fingertip"
 
 
 def stage(name: str, done: Path, cmd: list[str]) -> None:

@@ -17,7 +17,10 @@ from lerobot_p3po.errors import P3POError
 
 # Depth readings outside this range are holes (0, NaN) or the far plane: never lifted from.
 MIN_VALID_DEPTH_M, MAX_VALID_DEPTH_M = 0.05, 3.5
-# The most an object's depth may change between two frames when occlusion is decided from depth.
+# Depths further apart than this in one lifting window belong to different surfaces.
+EDGE_DEPTH_M = 0.02
+# The most a point's depth may change between two frames beyond its object's change (the sim's
+# gripper moves at most ~5 mm a frame in depth at 15 fps, its fingers ~1 mm relative to each other).
 MAX_DEPTH_STEP_M = 0.01
 
 
@@ -63,14 +66,18 @@ def lift_points(
     intrinsics: np.ndarray,
     window: int = 2,
     world_from_camera: np.ndarray | None = None,
+    prefer_depth: np.ndarray | None = None,
+    object_mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Back-projects (K, 2) pixels with a z-depth map (H, W) or (H, W, 1) in metres.
 
-    Robust to holes and the far plane: each point takes the median of the valid depths in a
-    (2*window+1)^2 window around its pixel (a point on a silhouette edge then reads the nearer
-    surface it was clicked on, not the background behind it: the lower half of the valid values is
-    used when the window straddles an edge). Returns (K, 3) points and a (K,) bool `valid`; a point
-    with no valid depth nearby gets NaN.
+    Robust to holes and the far plane: each point reads the valid depths in a (2*window+1)^2 window
+    around its pixel. When the window straddles a depth edge (its depths split into surfaces more
+    than EDGE_DEPTH_M apart), the point's surface is, in this order of preference: the one nearest
+    `prefer_depth` (K,) (a tracked point's last depth: surfaces do not jump), the one most covered
+    by `object_mask` (H, W) bool (the point's object against its background), the one seen at the
+    point's own pixel, the nearest. The point takes its surface's median depth. Returns (K, 3)
+    points and a (K,) bool `valid`; a point with no valid depth nearby gets NaN.
     """
     d = depth[..., 0] if depth.ndim == 3 else depth
     h, w = d.shape
@@ -80,15 +87,27 @@ def lift_points(
         ui, vi = int(round(u)), int(round(v))
         if not (0 <= ui < w and 0 <= vi < h):
             continue
-        win = d[max(vi - window, 0) : vi + window + 1, max(ui - window, 0) : ui + window + 1].ravel()
-        win = win[np.isfinite(win) & (win > MIN_VALID_DEPTH_M) & (win < MAX_VALID_DEPTH_M)]
-        if win.size == 0:
+        box = (slice(max(vi - window, 0), vi + window + 1), slice(max(ui - window, 0), ui + window + 1))
+        win = d[box]
+        ok = np.isfinite(win) & (win > MIN_VALID_DEPTH_M) & (win < MAX_VALID_DEPTH_M)
+        if not ok.any():
             continue
-        win = np.sort(win)
-        # An edge: the window mixes the clicked surface and what lies behind it; keep the near side.
-        if win[-1] - win[0] > 0.02:
-            win = win[: max(1, win.size // 2)]
-        z[i] = np.median(win)
+        # Surfaces: the sorted valid depths split where consecutive values jump by > EDGE_DEPTH_M.
+        vals = np.sort(win[ok])
+        cuts = vals[1:][np.diff(vals) > EDGE_DEPTH_M]
+        label = np.searchsorted(cuts, win, side="right")  # surface index of every window pixel
+        surfaces = [win[ok & (label == s)] for s in range(len(cuts) + 1)]
+        if len(surfaces) == 1:
+            pick = 0
+        elif prefer_depth is not None and np.isfinite(prefer_depth[i]):
+            pick = int(np.argmin([abs(np.median(s) - prefer_depth[i]) for s in surfaces]))
+        elif object_mask is not None and object_mask[box][ok].any():
+            pick = int(np.argmax([object_mask[box][ok & (label == s)].mean() for s in range(len(surfaces))]))
+        elif ok[vi - box[0].start, ui - box[1].start]:
+            pick = int(label[vi - box[0].start, ui - box[1].start])
+        else:
+            pick = 0
+        z[i] = np.median(surfaces[pick])
     cam = geometry.unproject(pts, np.nan_to_num(z, nan=0.0), intrinsics)
     cam[np.isnan(z)] = np.nan
     out = cam if world_from_camera is None else geometry.camera_to_world(cam, world_from_camera)
@@ -115,6 +134,20 @@ def _window_max_depth(depth: np.ndarray, points_2d: np.ndarray, window: int = 1,
 OCC_WINDOW, OCC_QUANTILE = 1, 0.75
 
 
+def _object_mask(rgb: np.ndarray, pts: np.ndarray, groups) -> np.ndarray:
+    """(H, W) bool: each group's object, the pixels around its points that stand out from the
+    local background (the classical correspondence's saliency, weight-free)."""
+    from lerobot_p3po.backends.classical_correspondence import _roi, salient_mask, to_lab
+
+    mask = np.zeros(rgb.shape[:2], bool)
+    for g in groups:
+        x0, y0, x1, y1 = _roi(pts[np.asarray(g)], rgb.shape[:2])
+        if x1 > x0 and y1 > y0:
+            lab = to_lab(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
+            mask[y0:y1, x0:x1] |= salient_mask(lab, pts[np.asarray(g)] - (x0, y0))
+    return mask
+
+
 class KeypointPipeline:
     """Correspondence on an episode's first frame, tracking after it, lifting on every frame.
 
@@ -136,7 +169,7 @@ class KeypointPipeline:
         d = self.settings.depth
         self.depth_model = None if d in ("dataset", "none") else make_depth(d, **opts.get(d, {}))
         self._last_3d: np.ndarray | None = None
-        self._z_expect: np.ndarray | None = None
+        self._z: np.ndarray | None = None  # each point's current depth (m)
         self._first = True
         self._groups = getattr(self.tracker, "groups", None) or [np.arange(annotation.num_points)]
 
@@ -147,7 +180,7 @@ class KeypointPipeline:
     def reset(self) -> None:
         self._first = True
         self._last_3d = None
-        self._z_expect = None
+        self._z = None
 
     def __call__(
         self,
@@ -172,9 +205,14 @@ class KeypointPipeline:
         return self._lift_and_occlude(rgb, pts, np.ones(len(pts), bool), depth, intrinsics, world_from_camera)[0]
 
     def _lift_and_occlude(self, rgb, pts, vis, depth, intrinsics, world_from_camera):
-        """Lifts the points; with depth, also decides occlusion the way depth sees it: a point is
-        hidden when a surface lies in front of it (its 3x3 window is all nearer than the depth it
-        is expected at). A hidden point is lifted at its expected depth, not the occluder's."""
+        """Lifts the points; with depth, also decides occlusion the way depth sees it.
+
+        Each point carries its own depth from frame to frame. A reading is accepted when it is within
+        MAX_DEPTH_STEP_M of the point's prediction (its last depth moved by its object's depth change
+        this frame); a point is hidden when a surface lies in front of its prediction (its 3x3 window
+        is all nearer). Hidden points and rejected readings (the tracker slid onto the background or
+        an occluder) are lifted at the prediction, not at what the pixel shows.
+        """
         s = self.settings
         if s.depth == "none":
             out = np.zeros((len(pts), 3), np.float32)
@@ -191,51 +229,39 @@ class KeypointPipeline:
             raise P3POError("frame=world needs camera extrinsics: record them or use frame=camera")
         k = np.asarray(intrinsics, dtype=np.float64).reshape(3, 3)
         t = None if s.frame == "camera" else np.asarray(world_from_camera, np.float64).reshape(4, 4)
-        cam, valid = lift_points(pts, depth, k, s.depth_window, None)
+        # On an edge, a tracked point stays on the surface it was on; a new one takes its object's.
+        first = self._z is None
+        cam, valid = lift_points(pts, depth, k, s.depth_window, None, prefer_depth=self._z,
+                                 object_mask=_object_mask(rgb, pts, self._groups) if first else None)
         z = cam[:, 2].astype(np.float64)
         vis = vis.copy()
-        if self._z_expect is None:
-            # The points' depths on the first frame (a reading far from its object's median depth,
-            # farther than the object's own extent, is an occluder or the background: take the
-            # median), and each object's depth shift since then.
-            self._z0 = np.where(valid, z, np.nan)
-            fpx = float(k[0, 0])
+        if first:
+            # First frame: the readings as they are; a point without one takes its object's median.
+            self._z = np.where(valid, z, np.nan)
             for g in self._groups:
                 g = np.asarray(g)
-                zg = self._z0[g]
-                if not np.isfinite(zg).any():
-                    continue
-                med = float(np.nanmedian(zg))
-                ext = max(float(np.ptp(pts[g], axis=0).max()) * med / fpx, 0.02) if len(g) > 1 else 0.02
-                bad = ~np.isfinite(zg) | (np.abs(zg - med) > ext)
-                zg[bad] = med
-                self._z0[g] = zg
-            self._dz = np.zeros(len(self._groups))
-            self._z_expect = self._z0.copy()
+                if np.isfinite(self._z[g]).any():
+                    self._z[g] = np.where(np.isfinite(self._z[g]), self._z[g], np.nanmedian(self._z[g]))
+            use = ~valid & np.isfinite(self._z)
         else:
+            # Predict: each object's depth change is the median change of its points whose reading
+            # is consistent with their own last depth (robust to a point on an edge or occluded).
+            pred = self._z.copy()
+            for g in self._groups:
+                g = np.asarray(g)
+                step = z[g] - self._z[g]
+                ok = valid[g] & np.isfinite(step) & (np.abs(step) <= MAX_DEPTH_STEP_M)
+                if ok.any():
+                    pred[g] += float(np.median(step[ok]))
             nearest = _window_max_depth(depth, pts, OCC_WINDOW, OCC_QUANTILE)
-            expect = np.full(len(pts), np.nan)
-            for gi, g in enumerate(self._groups):
-                g = np.asarray(g)
-                expect[g] = self._z0[g] + self._dz[gi]
-            hidden = np.isfinite(expect) & (nearest < expect - s.occlusion_depth_m)
+            hidden = np.isfinite(pred) & (nearest < pred - s.occlusion_depth_m)
             vis &= ~hidden
-            # An object's depth shift: the median over its unhidden points (robust to a point whose
-            # window reads the background or a neighbour), from at least half of them, and by at
-            # most MAX_DEPTH_STEP_M a frame (objects do not jump).
-            for gi, g in enumerate(self._groups):
-                g = np.asarray(g)
-                ok = g[~hidden[g] & valid[g] & np.isfinite(self._z0[g])]
-                if len(ok) and 2 * len(ok) >= len(g):
-                    new = float(np.median(z[ok] - self._z0[ok]))
-                    self._dz[gi] += float(np.clip(new - self._dz[gi], -MAX_DEPTH_STEP_M, MAX_DEPTH_STEP_M))
-                expect[g] = self._z0[g] + self._dz[gi]
-            self._z_expect = expect
-            # Hidden points, and readings far from the object's depth, are lifted at the expected depth.
-            use = np.isfinite(expect) & (hidden | ~valid | (np.abs(z - expect) > 2 * s.occlusion_depth_m))
-            if use.any():
-                cam[use] = geometry.unproject(pts[use], expect[use], k).astype(np.float32)
-                valid = valid | use
+            accept = valid & ~hidden & (np.abs(z - pred) <= MAX_DEPTH_STEP_M)
+            use = ~accept & np.isfinite(pred)
+            self._z = np.where(accept, z, pred)
+        if use.any():
+            cam[use] = geometry.unproject(pts[use], self._z[use], k).astype(np.float32)
+            valid = valid | use
         p3 = cam if t is None else geometry.camera_to_world(cam, t).astype(np.float32)
         # A point without depth (hole, far plane) keeps its last 3D position, never NaN/garbage.
         if self._last_3d is not None:

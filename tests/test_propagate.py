@@ -292,3 +292,17 @@ def test_oracle_dataset_holds_ground_truth(propagated, tmp_path):
     np.testing.assert_allclose(stats["mean"], got.reshape(len(ds), -1).mean(0), atol=1e-5)
     info = json.loads((dst / "meta" / "info.json").read_text())["features"][prop.KEYPOINTS]["info"]
     assert info["p3po_annotation"]["landmarks"] == NAMES  # the policy still gets its annotation
+
+
+def test_points_lift_close_to_the_ground_truth_3d(propagated):
+    """Each point's 3D keypoint against the sim's exact landmark: the fingertip behind the other
+    finger's edge used to take the nearer surface's depth (7 cm off); a point on a depth edge now
+    keeps the surface of its object."""
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(sorted((propagated / "data").glob("*/*.parquet"))).to_pandas()
+    kp = np.stack(t[prop.KEYPOINTS].values).reshape(len(t), -1, 3)
+    gt = np.stack(t["observation.landmarks_3d"].values).reshape(len(t), -1, 3)
+    gt = gt[:, [LANDMARK_NAMES.index(n) for n in NAMES]]
+    err = np.median(np.linalg.norm(kp - gt, axis=-1), axis=0)
+    assert (err < 0.02).all(), dict(zip(NAMES, err.round(3), strict=True))
