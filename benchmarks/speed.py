@@ -27,7 +27,7 @@ import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm)
 from lerobot_p3po.policies.p3po.configuration_p3po import P3POConfig
 from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy
 
-K, A, H = 6, 4, 224
+K, A, H = 5, 4, 224  # the benchmark point set (run_all.sh POINTS)
 
 
 def p3po_policy() -> P3POPolicy:
