@@ -4,7 +4,7 @@
         [--correspondence classical --tracker classical] [--cache outputs/bench/keypoint_rollouts] \
         [--json outputs/bench/keypoint_quality.json]
 
-One annotation, from the ground truth of frame 0 of the seed-0 in-domain episode (the benchmark's 6
+One annotation, from the ground truth of frame 0 of the seed-0 in-domain episode (the benchmark's 5
 points, NAMES), is propagated by the KeypointPipeline (correspondence on frame 0, online tracking
 after, depth from the sim for lifting and occlusion) onto expert episodes of every condition of the
 success table (VARIANTS): in-domain (other seeds), spawn range x2, an orange and a purple cube (the
@@ -13,7 +13,8 @@ Metrics are score-keypoints' own (lerobot_p3po.score.metrics): on frames where t
 visible, median / p90 px and the shares within 3 and 5 px; TAP-Vid delta_avg, occlusion accuracy
 and average Jaccard; the first frame (correspondence only) apart. Speeds: correspondence seconds
 per episode, tracker frames per second (tracker calls only; no rendering or decoding), pipeline
-frames per second (tracking + lifting + occlusion).
+frames per second (tracking + lifting + occlusion). The 3D keypoints are also compared with the
+sim's exact 3D landmarks (median cm, every frame): the error the oracle of the success table does not have.
 
 Rollouts are rendered once into --cache (the same frames the recorder writes, before video
 compression) and reused by later runs.
@@ -59,14 +60,17 @@ GRASP_STEPS = 40
 def rollout(variant: str, seed: int, cache: Path, max_steps: int = 300) -> dict[str, np.ndarray]:
     path = cache / f"{variant}_{seed}.npz"
     if path.is_file():
-        return dict(np.load(path))
+        ep = dict(np.load(path))
+        if "lm3d" in ep:  # rollouts cached before the 3D ground truth was kept are rendered again
+            return ep
     env = XarmLiftEnv(**VARIANTS[variant])
-    fr: dict[str, list] = {"rgb": [], "depth": [], "lm": [], "vis": [], "act": []}
+    fr: dict[str, list] = {"rgb": [], "depth": [], "lm": [], "lm3d": [], "vis": [], "act": []}
 
     def keep(obs, act):
         fr["rgb"].append(obs["pixels"])
         fr["depth"].append(obs["depth"][..., 0].astype(np.float16))
         fr["lm"].append(obs["landmarks_px"].reshape(-1, 2))
+        fr["lm3d"].append(obs["landmarks_3d"].reshape(-1, 3))
         fr["vis"].append(obs["landmarks_visible"] > 0.5)
         fr["act"].append(act)
 
@@ -91,6 +95,7 @@ def run_episode(pipe: KeypointPipeline, ep: dict) -> dict:
     pipe.reset()
     n = len(ep["rgb"])
     pts, vis = np.zeros((n, len(NAMES), 2)), np.zeros((n, len(NAMES)), bool)
+    p3d = np.zeros((n, len(NAMES), 3))
     t_corr = t_track = t_pipe = 0.0
     tracker_call = pipe.tracker.track
     correspondence_call = pipe.correspondence
@@ -115,12 +120,13 @@ def run_episode(pipe: KeypointPipeline, ep: dict) -> dict:
             f = pipe(ep["rgb"][t], ep["depth"][t].astype(np.float32), ep["K"])
             if t > 0:
                 t_pipe += time.perf_counter() - t0
-            pts[t], vis[t] = f.points_2d, f.visible
+            pts[t], vis[t], p3d[t] = f.points_2d, f.visible, f.points_3d
     finally:
         pipe.tracker.track, pipe.correspondence = tracker_call, correspondence_call
     t_corr, t_track = timing["corr"], timing["track"]
     gt, gt_vis = ep["lm"][:, SEL], ep["vis"][:, SEL]
-    return {"err": np.linalg.norm(pts - gt, axis=-1), "gt_vis": gt_vis, "vis": vis, "phase": phases(ep["act"]),
+    return {"err": np.linalg.norm(pts - gt, axis=-1), "err3d": np.linalg.norm(p3d - ep["lm3d"][:, SEL], axis=-1),
+            "gt_vis": gt_vis, "vis": vis, "phase": phases(ep["act"]),
             "t_corr": t_corr, "t_track": t_track, "t_pipe": t_pipe, "frames": n}
 
 
@@ -141,6 +147,10 @@ def summarise(results: list[dict]) -> dict:
         "tracker_fps": frames / max(sum(r["t_track"] for r in results), 1e-9),
         "pipeline_fps": frames / max(sum(r["t_pipe"] for r in results), 1e-9),
     }
+    # The 3D keypoint (what the policy sees) against the exact landmark, every frame, hidden or not.
+    err3d = np.concatenate([r["err3d"] for r in results])
+    out["error_3d_cm"] = {"median": float(100 * np.median(err3d)), "p90": float(100 * np.percentile(err3d, 90)),
+                          "points": {n: float(100 * np.median(err3d[:, i])) for i, n in enumerate(NAMES)}}
     out["episodes"] = len(results)
     return out
 
@@ -189,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
         report["sets"][variant] = s
         sp = s["speed"]
         print(f"{variant} ({n} episodes): {fmt(s['overall'])}")
+        e3 = s["error_3d_cm"]
+        print(f"  3D error: median {e3['median']:.2f} cm, p90 {e3['p90']:.2f} cm; per point (median cm) "
+              + ", ".join(f"{p} {v:.2f}" for p, v in e3["points"].items()))
         print(f"  first frame: {fmt(s['first_frame'])}")
         for p, m in s["phases"].items():
             print(f"  phase {p}: {fmt(m)}")
