@@ -110,6 +110,10 @@ class PointPolicyNet(nn.Module):
         """(..., w) -> (..., chunk, A)."""
         return self.head(h).unflatten(-1, (self.chunk, self.action_dim))
 
+    def newest_chunk(self, e: Tensor) -> Tensor:
+        """(B, T, w) encoded history, the newest last -> (B, chunk, A) the newest position's chunk."""
+        return self.act(self.attend(e, last_only=True)[:, -1])
+
 
 # ---- deployment helpers -----------------------------------------------------------------------
 class TemporalEnsembler:
@@ -354,11 +358,12 @@ class P3POPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Observes this step; returns the chunk (B, chunk, A) predicted at the newest history position."""
-        self.eval()
+        if self.training:  # eval() walks every module: ~0.15 ms, as much as a tenth of the call
+            self.eval()
         self._set_threads(self.config.inference_threads or self._auto_threads)
         self._observe(batch)
         history = self._frames[:, :: self.config.history_stride]  # (B, T, w), the newest last
-        return self.model.act(self.model.attend(history, last_only=True)[:, -1])
+        return self.model.newest_chunk(history)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
