@@ -70,11 +70,15 @@ BATCH=8 train_for act "$TRAIN_MINUTES" --policy.type=act --dataset.repo_id=local
   --policy.n_action_steps=10
 # one thread per lerobot-eval: two processes with two threads each on two cores run ~3x slower
 OMP_NUM_THREADS=1 $ST --n_episodes=30 --conditions $THREE --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
+OMP_NUM_THREADS=1 $ST --n_episodes=30 --conditions spatial_x2,new_colour_orange,new_size_small,distractors_4 \
+  --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
 # 5. Speed, each figure a ratio measured in one run (on the idle machine, between trainings).
 $PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" | tee "$OUT/speed.txt"
 train p3po_oracle "$P3PO_STEPS" "${P3PO[@]}" --policy.keypoints_source=landmarks \
   --dataset.repo_id=local/xarm_lift_oracle --dataset.root="$OUT/xarm_lift_oracle"
 $ST --n_episodes=30 --conditions $THREE --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK"
+$ST --n_episodes=30 --conditions spatial_x2,new_colour_orange,new_size_small,distractors_4 \
+  --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK"
 if [ -n "${WITH_STATE:-}" ]; then
   train p3po_state "$P3PO_STEPS" "${P3PO[@]}" --policy.use_state=true "${KP[@]}"
   $ST --n_episodes=30 --conditions $THREE --methods "p3po_state=$OUT/train_p3po_state/$CK"
