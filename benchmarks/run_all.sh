@@ -2,9 +2,9 @@
 # The whole benchmark suite (issue 5), resumable: every stage skips what it already produced.
 # Run in the background:  nohup make bench > benchmarks/out/bench.log 2>&1 &
 # Budget, measured stage by stage on 2026-12-14 on the idle 2-core Xeon (benchmarks/RESULTS.md):
-# recording 5 min, propagation 1 min, each P3-PO training ~13 min (5000 steps), ACT 13 min (the
-# same wall clock), evaluation cells 4-7.5 min each, two at once, keypoint quality 6 min, speed
-# 2 min: ~2 h 10 min in all, with the graph stage (trained, not evaluated, in that session) estimated.
+# recording 5 min, propagation 1 min, each P3-PO training ~12 min (5000 steps), ACT 13 min (the
+# same wall clock), 22 evaluation cells at 4-7 min each, two at once, keypoint quality 12 min
+# (rendering included), speed 3 min, the figures 1 min: ~2 h 30 min in all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
@@ -92,3 +92,7 @@ $PY benchmarks/keypoint_quality.py --episodes "${KQ_EPISODES:-30}" --variant_epi
 # 7. The graph representation against points.
 train p3po_graph "$P3PO_STEPS" "${P3PO[@]}" --policy.representation=graph "${KP[@]}"
 $ST --n_episodes=30 --conditions ${GRAPH_CONDITIONS:-$THREE} --methods "p3po_graph=$OUT/train_p3po_graph/$CK"
+
+# 8. Figures: the success plot, and overlay videos of one P3-PO success and one failure.
+cp "$OUT/success/success.png" benchmarks/figures/success.png
+$PY benchmarks/rollout_videos.py --policy "$OUT/train_p3po/$CK" --seed 1000 --tries 10 --out benchmarks/figures
