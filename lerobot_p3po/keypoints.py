@@ -39,9 +39,9 @@ class PipelineSettings:
     tracker: str = "classical"  # classical | cotracker
     depth: str = "dataset"  # dataset (camera depth) | depth_anything | none (2D only: z = 0)
     frame: str = "camera"  # camera | world (needs extrinsics)
-    depth_window: int = 2  # lifting reads the median valid depth in a (2w+1)^2 window
-    # With depth, a point is occluded when every depth in its 3x3 window is this much nearer
-    # than the point itself (the point's depth is carried from its last visible frame).
+    depth_window: int = 2  # lifting reads the median depth of the point's surface in a (2w+1)^2 window
+    # With depth, a point is occluded when its 3x3 window is (to its 75th percentile) this much
+    # nearer than the depth predicted for it (each point's depth is carried from frame to frame).
     occlusion_depth_m: float = 0.01
     options: dict = field(default_factory=dict)  # per-backend options, e.g. {"dift": {"t": 50}}
 
@@ -200,9 +200,6 @@ class KeypointPipeline:
         vis = np.asarray(vis, dtype=bool).reshape(-1)
         p3, vis = self._lift_and_occlude(rgb, pts, vis, depth, intrinsics, world_from_camera)
         return KeypointFrame(pts, p3, vis)
-
-    def lift(self, rgb, pts, depth, intrinsics, world_from_camera) -> np.ndarray:
-        return self._lift_and_occlude(rgb, pts, np.ones(len(pts), bool), depth, intrinsics, world_from_camera)[0]
 
     def _lift_and_occlude(self, rgb, pts, vis, depth, intrinsics, world_from_camera):
         """Lifts the points; with depth, also decides occlusion the way depth sees it.
