@@ -114,6 +114,29 @@ def test_loss_masks_padding_and_predicts_every_position():
     assert torch.allclose(policy.forward(batch)[0], loss_pad)
 
 
+def test_keypoint_noise_is_a_persistent_training_offset():
+    torch.manual_seed(0)
+    policy = P3POPolicy(small_config(keypoint_noise_m=0.01))
+    batch = batch_for(policy.config, b=8)
+    seen, features = [], policy.point_features
+
+    def spy(kp, state=None):
+        seen.append(kp)
+        return features(kp, state)
+
+    policy.point_features = spy
+    policy.train()
+    policy.forward(batch)
+    d = seen[-1] - batch[OBS_KEYPOINTS]
+    assert torch.allclose(d, d[:, :1].expand_as(d), atol=1e-6)  # the same offset over the whole history
+    assert 0.007 < d[:, 0].std() < 0.013, d[:, 0].std()
+    policy.eval()
+    policy.forward(batch)
+    assert torch.equal(seen[-1], batch[OBS_KEYPOINTS])  # evaluation sees the keypoints as they are
+    with pytest.raises(P3POError, match="keypoint_noise_m"):
+        small_config(keypoint_noise_m=-1.0)
+
+
 def test_history_stride_targets_and_deployment():
     """history_stride=2: history positions are 2 frames apart in the dataset queries, the targets
     and the deployed history alike."""

@@ -46,6 +46,8 @@ class P3POConfig(PreTrainedConfig):
     """`points` (flattened 3D points) or `graph` (pairwise 3D distances in annotation order, §V-F)."""
     use_state: bool = False
     """Also feed observation.state (proprioception) to the encoder; off in the paper."""
+    keypoint_noise_m: float = 0.0
+    """Training only: std (m) of a random offset per keypoint coordinate, shared by a sample's history; 0: off."""
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {"STATE": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD}
     )
@@ -91,6 +93,8 @@ class P3POConfig(PreTrainedConfig):
         super().__post_init__()
         if self.representation not in REPRESENTATIONS:
             raise P3POError(f"unknown --policy.representation={self.representation}: use points or graph")
+        if self.keypoint_noise_m < 0:
+            raise P3POError(f"--policy.keypoint_noise_m={self.keypoint_noise_m} must be >= 0 (metres; 0: off)")
         if self.keypoints_source not in KEYPOINT_SOURCES:
             raise P3POError(
                 f"unknown --policy.keypoints_source={self.keypoints_source}: use pipeline or landmarks"

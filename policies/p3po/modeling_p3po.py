@@ -244,7 +244,12 @@ class P3POPolicy(PreTrainedPolicy):
         if OBS_KEYPOINTS not in batch:
             raise P3POError(f"the batch has no {OBS_KEYPOINTS}: run `lerobot-p3po propagate` on the dataset")
         self._set_threads(self.config.train_threads or _TORCH_DEFAULT_THREADS)
-        x = self.point_features(batch[OBS_KEYPOINTS], batch.get(OBS_STATE))  # (B, T, D)
+        kp = batch[OBS_KEYPOINTS]
+        if self.training and self.config.keypoint_noise_m > 0:
+            # One offset per sample and coordinate, the same over its history: the propagation's
+            # errors persist over frames (biases of a few mm), they are not frame-to-frame jitter.
+            kp = kp + self.config.keypoint_noise_m * torch.randn_like(kp[:, :1])
+        x = self.point_features(kp, batch.get(OBS_STATE))  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
         c = self.config.chunk_size
         s = self.config.history_stride
