@@ -96,18 +96,20 @@ def lift_points(
         vals = np.sort(win[ok])
         cuts = vals[1:][np.diff(vals) > EDGE_DEPTH_M]
         label = np.searchsorted(cuts, win, side="right")  # surface index of every window pixel
-        surfaces = [win[ok & (label == s)] for s in range(len(cuts) + 1)]
-        if len(surfaces) == 1:
+        members = [ok & (label == s) for s in range(len(cuts) + 1)]
+        depths = [float(np.median(win[m])) for m in members]  # each surface's depth
+        obj = object_mask[box] if object_mask is not None else None
+        if len(members) == 1:
             pick = 0
         elif prefer_depth is not None and np.isfinite(prefer_depth[i]):
-            pick = int(np.argmin([abs(np.median(s) - prefer_depth[i]) for s in surfaces]))
-        elif object_mask is not None and object_mask[box][ok].any():
-            pick = int(np.argmax([object_mask[box][ok & (label == s)].mean() for s in range(len(surfaces))]))
+            pick = int(np.argmin([abs(dz - prefer_depth[i]) for dz in depths]))
+        elif obj is not None and obj[ok].any():
+            pick = int(np.argmax([obj[m].mean() for m in members]))
         elif ok[vi - box[0].start, ui - box[1].start]:
             pick = int(label[vi - box[0].start, ui - box[1].start])
         else:
             pick = 0
-        z[i] = np.median(surfaces[pick])
+        z[i] = depths[pick]
     cam = geometry.unproject(pts, np.nan_to_num(z, nan=0.0), intrinsics)
     cam[np.isnan(z)] = np.nan
     out = cam if world_from_camera is None else geometry.camera_to_world(cam, world_from_camera)
