@@ -60,25 +60,22 @@ P3PO=(--policy.type=p3po --policy.history_stride="${STRIDE:-3}")
 CK=checkpoints/last/pretrained_model
 ST="$PY benchmarks/success_table.py --out $OUT/success --jobs 2"
 THREE=in_domain,new_colour_purple,distractors_2
+REST=spatial_x2,new_colour_orange,new_size_small,distractors_4  # every condition: $THREE,$REST (that order)
 train p3po "$P3PO_STEPS" "${P3PO[@]}" "${KP[@]}"
 $ST --n_episodes=50 --conditions in_domain --methods "p3po=$OUT/train_p3po/$CK"
-$ST --n_episodes=30 --conditions new_colour_purple,distractors_2,spatial_x2,new_colour_orange,new_size_small,distractors_4 \
+$ST --n_episodes=30 --conditions new_colour_purple,distractors_2,$REST \
   --methods "p3po=$OUT/train_p3po/$CK"
 BATCH=8 train_for act "$TRAIN_MINUTES" --policy.type=act --dataset.repo_id=local/xarm_lift_rgb --dataset.root="$OUT/xarm_lift_rgb" \
   --policy.pretrained_backbone_weights=null --policy.dim_model=64 --policy.dim_feedforward=256 \
   --policy.n_encoder_layers=1 --policy.n_decoder_layers=1 --policy.use_vae=false --policy.chunk_size=10 \
   --policy.n_action_steps=10
 # one thread per lerobot-eval: two processes with two threads each on two cores run ~3x slower
-OMP_NUM_THREADS=1 $ST --n_episodes=30 --conditions $THREE --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
-OMP_NUM_THREADS=1 $ST --n_episodes=30 --conditions spatial_x2,new_colour_orange,new_size_small,distractors_4 \
-  --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
+OMP_NUM_THREADS=1 $ST --n_episodes=30 --conditions $THREE,$REST --methods "act=$OUT/train_act/$CK::--env.render_depth=false"
 # 5. Speed, each figure a ratio measured in one run (on the idle machine, between trainings).
 $PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" | tee "$OUT/speed.txt"
 train p3po_oracle "$P3PO_STEPS" "${P3PO[@]}" --policy.keypoints_source=landmarks \
   --dataset.repo_id=local/xarm_lift_oracle --dataset.root="$OUT/xarm_lift_oracle"
-$ST --n_episodes=30 --conditions $THREE --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK"
-$ST --n_episodes=30 --conditions spatial_x2,new_colour_orange,new_size_small,distractors_4 \
-  --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK"
+$ST --n_episodes=30 --conditions $THREE,$REST --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK"
 if [ -n "${WITH_STATE:-}" ]; then
   train p3po_state "$P3PO_STEPS" "${P3PO[@]}" --policy.use_state=true "${KP[@]}"
   $ST --n_episodes=30 --conditions $THREE --methods "p3po_state=$OUT/train_p3po_state/$CK"
