@@ -51,8 +51,11 @@ train_for() {  # name, minutes, extra flags...: as many steps as fit (a checkpoi
 }
 P3PO_STEPS=${P3PO_STEPS:-5000}  # ~12.5 min at the ~6.7 steps/s lerobot-train logs here (batch 64)
 KP=(--dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp")
-# The paper's history: 10 steps at 5 Hz (2 s); the sim records at 15 fps, so every 3rd frame.
-P3PO=(--policy.type=p3po --policy.history_stride="${STRIDE:-3}")
+# The history must span the task's longest pause: the expert closes the gripper for 40 frames
+# before it lifts, so 10 steps every 5th frame (46 frames, 3 s at 15 fps) see the closing start.
+# With the paper's 2 s (stride 3) the fingers' last motion is at the history's oldest steps when
+# the lift is due: RESULTS.md, "History span".
+P3PO=(--policy.type=p3po --policy.history_stride="${STRIDE:-5}")
 
 # 4. Each method is trained, then evaluated (most important first, so a cut-short run still has the
 #    headline). Success: 50 in-domain episodes for P3-PO (issue 4's target), 30 per other cell, fixed
@@ -90,6 +93,8 @@ $PY benchmarks/keypoint_quality.py --episodes "${KQ_EPISODES:-30}" --variant_epi
 train p3po_graph "$P3PO_STEPS" "${P3PO[@]}" --policy.representation=graph "${KP[@]}"
 $ST --n_episodes=30 --conditions ${GRAPH_CONDITIONS:-$THREE} --methods "p3po_graph=$OUT/train_p3po_graph/$CK"
 
-# 8. Figures: the success plot, and overlay videos of one P3-PO success and one failure.
+# 8. Figures: the success plot, and overlay videos of one P3-PO success and one failure (with 4
+#    distractors, the hardest cell, so the first seeds hold a failure).
 cp "$OUT/success/success.png" benchmarks/figures/success.png
-$PY benchmarks/rollout_videos.py --policy "$OUT/train_p3po/$CK" --seed 1000 --tries 10 --out benchmarks/figures
+$PY benchmarks/rollout_videos.py --policy "$OUT/train_p3po/$CK" --env '{"num_distractors": 4}' --seed 1000 \
+  --tries 10 --out benchmarks/figures

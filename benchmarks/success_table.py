@@ -25,6 +25,7 @@ from pathlib import Path
 
 BIN = Path(sys.executable).parent
 EVAL_SEED = 1000
+ENV = {"HF_HUB_OFFLINE": "1"}  # for every lerobot-eval; main() adds the thread count
 # The training distribution is the scene's default (teal cube of half size 3.5 cm, +-5 cm spawn).
 CONDITIONS: dict[str, list[str]] = {
     "in_domain": [],
@@ -59,7 +60,7 @@ def run_cell(name: str, ckpt: str, extra: list[str], cond: str, n: int, out: Pat
     log = cell.with_suffix(".log")
     cell.parent.mkdir(parents=True, exist_ok=True)
     with log.open("w") as f:
-        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **ENV})
     if r.returncode != 0:
         raise SystemExit(f"[success] {name} / {cond} failed: see {log}")
     info = json.loads(info_path.read_text())
@@ -88,6 +89,8 @@ def main() -> None:
         name, rest = spec.split("=", 1)
         ckpt, _, extra = rest.partition("::")
         cells += [(name, ckpt, extra.split(), cond) for cond in conds]
+    if a.jobs > 1:  # a core each: OpenMP threads of two processes sharing a core wait on each other
+        ENV["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // a.jobs))
     with ThreadPoolExecutor(max_workers=a.jobs) as pool:  # threads only wait on lerobot-eval processes
         infos = list(pool.map(lambda c: run_cell(*c, a.n_episodes, out), cells))
     table: dict[str, dict[str, list[int]]] = {}

@@ -17,7 +17,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors
 from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
-from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy, TemporalEnsembler
+from lerobot_p3po.policies.p3po.modeling_p3po import Linear, P3POPolicy, TemporalEnsembler
 from lerobot_p3po.policies.p3po.processor_p3po import make_p3po_pre_post_processors
 
 import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm, as LeRobot's plugin discovery does)
@@ -173,6 +173,24 @@ def test_graph_representation_is_translation_invariant():
     # points (not graph) do see the translation
     points = P3POPolicy(small_config()).eval()
     assert not torch.allclose(points.point_features(x), points.point_features(shifted))
+
+
+def test_inference_linear_follows_its_weights():
+    torch.manual_seed(0)
+    lin, ref = Linear(6, 5), torch.nn.Linear(6, 5)
+    x = torch.randn(2, 3, 6)
+    opt = torch.optim.SGD(lin.parameters(), lr=0.5)
+    for _ in range(2):  # the cached W^T must follow every change of the weight
+        ref.load_state_dict(lin.state_dict())
+        with torch.no_grad():
+            assert torch.allclose(lin(x), ref(x), atol=1e-6)
+        lin(x).square().sum().backward()  # the training path (autograd on) is nn.Linear's
+        opt.step()
+        opt.zero_grad()
+    with torch.no_grad():
+        stale = lin(x)
+        lin.load_state_dict(ref.state_dict())  # a load copies in place: the same storage
+        assert not torch.allclose(lin(x), stale) and torch.allclose(lin(x), ref(x), atol=1e-6)
 
 
 def test_temporal_ensembling_hand_computed():

@@ -34,8 +34,8 @@ class P3POConfig(PreTrainedConfig):
     n_obs_steps: int = 10
     """Observation history length (timesteps the transformer sees, current one included)."""
     history_stride: int = 1
-    """Frames between two history steps: the history spans (n_obs_steps - 1) * stride + 1 frames. The
-    paper's 10 steps at 5 Hz cover 2 s; at a 15 fps dataset, stride 3 covers the same time."""
+    """Frames between two history steps: the history spans (n_obs_steps - 1) * stride + 1 frames. It
+    should cover the task's longest still phase (the sim's 40-frame gripper close: stride 5)."""
     chunk_size: int = 10
     """Actions predicted at every history position (the current one and chunk_size - 1 ahead)."""
     n_action_steps: int = 1
@@ -78,8 +78,8 @@ class P3POConfig(PreTrainedConfig):
     """The keypoint pipeline settings (dataclasses.asdict(PipelineSettings)), copied like the annotation."""
     train_threads: int = 0
     """torch intra-op threads for training on CPU; 0: one per core (the in-memory data path is cheap)."""
-    inference_threads: int = 1
-    """torch intra-op threads for select_action on CPU (a 10-token model: more only add latency); 0: auto."""
+    inference_threads: int = 0
+    """torch intra-op threads for select_action on CPU; 0: torch's default (one per core, or OMP_NUM_THREADS)."""
 
     # Training preset
     optimizer_lr: float = 1e-4

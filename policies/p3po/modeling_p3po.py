@@ -33,10 +33,30 @@ MIN_STD = 1e-3  # a coordinate that barely moves in the data is not blown up by 
 
 
 # ---- the network (nanoGPT-style) ---------------------------------------------------------------
+class Linear(nn.Linear):
+    """nn.Linear whose inference (autograd off) multiplies by a cached row-major copy of W^T.
+
+    A deployment call feeds 1-10 rows; for so few rows the CPU GEMM on nn.Linear's transposed view
+    of W costs 20-45% more than on a contiguous (in, out) matrix (benchmarks/RESULTS.md, Speed).
+    The copy is rebuilt whenever the weight changes (an optimiser step, a load, a device move); the
+    state dict is nn.Linear's.
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        if torch.is_grad_enabled():
+            return super().forward(x)
+        w = self.weight
+        key = (w.data_ptr(), w._version, w.device, w.dtype)
+        if getattr(self, "_wt_key", None) != key:
+            self._wt, self._wt_key = w.detach().t().contiguous(), key
+        y = torch.addmm(self.bias, x.reshape(-1, x.shape[-1]), self._wt)
+        return y.view(*x.shape[:-1], y.shape[-1])
+
+
 def mlp(dims: list[int]) -> nn.Sequential:
     layers = []
     for i, (a, b) in enumerate(itertools.pairwise(dims)):
-        layers.append(nn.Linear(a, b))
+        layers.append(Linear(a, b))
         if i < len(dims) - 2:
             layers.append(nn.ReLU())
     return nn.Sequential(*layers)
@@ -45,7 +65,7 @@ def mlp(dims: list[int]) -> nn.Sequential:
 class CausalSelfAttention(nn.Module):
     def __init__(self, width: int, n_heads: int, dropout: float):
         super().__init__()
-        self.qkv, self.proj = nn.Linear(width, 3 * width), nn.Linear(width, width)
+        self.qkv, self.proj = Linear(width, 3 * width), Linear(width, width)
         self.n_heads, self.dropout = n_heads, dropout
         self.resid_drop = nn.Dropout(dropout)
 
@@ -66,9 +86,9 @@ class Block(nn.Module):
         self.ln1, self.ln2 = nn.LayerNorm(width), nn.LayerNorm(width)
         self.attn = CausalSelfAttention(width, n_heads, dropout)
         self.mlp = nn.Sequential(
-            nn.Linear(width, mlp_ratio * width),
+            Linear(width, mlp_ratio * width),
             nn.GELU(),
-            nn.Linear(mlp_ratio * width, width),
+            Linear(mlp_ratio * width, width),
             nn.Dropout(dropout),
         )
 
@@ -208,9 +228,6 @@ class P3POPolicy(PreTrainedPolicy):
             self.kp_mean.copy_(torch.as_tensor(np.asarray(stats["mean"]), dtype=torch.float32).reshape(k3))
             self.kp_std.copy_(torch.as_tensor(np.asarray(stats["std"]), dtype=torch.float32).reshape(k3))
         self._pair_i, self._pair_j = torch.triu_indices(k, k, offset=1)
-        # inference_threads=0 (auto): all cores but one, left to the sim; OpenMP threads that compete
-        # with a busy process for a core wait on each other at every op.
-        self._auto_threads = max(1, _TORCH_DEFAULT_THREADS - 1)
         self.reset()
 
     def get_optim_params(self) -> dict:
@@ -365,7 +382,9 @@ class P3POPolicy(PreTrainedPolicy):
         """Observes this step; returns the chunk (B, chunk, A) predicted at the newest history position."""
         if self.training:  # eval() walks every module: ~0.15 ms, as much as a tenth of the call
             self.eval()
-        self._set_threads(self.config.inference_threads or self._auto_threads)
+        # The sim, the tracker and the policy run one after the other, so the policy may take every core:
+        # its call is bound by reading 16 MB of weights, and two cores read them ~20% faster.
+        self._set_threads(self.config.inference_threads or _TORCH_DEFAULT_THREADS)
         self._observe(batch)
         history = self._frames[:, :: self.config.history_stride]  # (B, T, w), the newest last
         return self.model.newest_chunk(history)
