@@ -152,7 +152,12 @@ def main() -> None:
     pol.eval()
     pol.reset()
     kp = {"observation.keypoints": torch.randn(1, 3 * K)}
-    p_ms = latency_ms(lambda: pol.select_action(kp), 300)
+    p_ms = latency_ms(lambda: pol.select_action(kp), 300)  # the default: every core (inference_threads=0)
+    threads = torch.get_num_threads()
+    pol.config.inference_threads = 1
+    p_ms_1 = latency_ms(lambda: pol.select_action(kp), 300)
+    pol.config.inference_threads = 0
+    torch.set_num_threads(threads)  # ACT with as many threads as P3-PO's default
     act.eval()
     img = {"observation.image": torch.rand(1, 3, H, H), "observation.state": torch.randn(1, 4)}
 
@@ -161,8 +166,8 @@ def main() -> None:
         act.select_action(img)
 
     a_ms = latency_ms(act_call, 50)
-    print(f"select_action (one model call, CPU): p3po {p_ms:.2f} ms median, act {a_ms:.1f} ms -> "
-          f"{a_ms / p_ms:.0f}x")
+    print(f"select_action (one model call, CPU, {threads} threads): p3po {p_ms:.2f} ms median "
+          f"(1 thread: {p_ms_1:.2f} ms), act {a_ms:.1f} ms -> {a_ms / p_ms:.0f}x")
     if a.p3po:
         torch.set_num_threads(1)
         online(a.p3po)

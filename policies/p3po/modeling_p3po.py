@@ -37,7 +37,7 @@ class Linear(nn.Linear):
     """nn.Linear whose inference (autograd off) multiplies by a cached row-major copy of W^T.
 
     A deployment call feeds 1-10 rows; for so few rows the CPU GEMM on nn.Linear's transposed view
-    of W costs 20-45% more than on a contiguous (in, out) matrix (benchmarks/RESULTS.md, Speed).
+    of W costs 20-80% more than on a contiguous (in, out) matrix (benchmarks/RESULTS.md, Speed).
     The copy is rebuilt whenever the weight changes (an optimiser step, a load, a device move); the
     state dict is nn.Linear's.
     """
@@ -49,7 +49,8 @@ class Linear(nn.Linear):
         key = (w.data_ptr(), w._version, w.device, w.dtype)
         if getattr(self, "_wt_key", None) != key:
             self._wt, self._wt_key = w.detach().t().contiguous(), key
-        y = torch.addmm(self.bias, x.reshape(-1, x.shape[-1]), self._wt)
+        x2 = x.reshape(-1, x.shape[-1])
+        y = x2 @ self._wt if self.bias is None else torch.addmm(self.bias, x2, self._wt)
         return y.view(*x.shape[:-1], y.shape[-1])
 
 
@@ -383,7 +384,8 @@ class P3POPolicy(PreTrainedPolicy):
         if self.training:  # eval() walks every module: ~0.15 ms, as much as a tenth of the call
             self.eval()
         # The sim, the tracker and the policy run one after the other, so the policy may take every core:
-        # its call is bound by reading 16 MB of weights, and two cores read them ~20% faster.
+        # its call is bound by streaming 16 MB of weights through the caches, and two cores do it
+        # ~20% faster (benchmarks/RESULTS.md, Speed).
         self._set_threads(self.config.inference_threads or _TORCH_DEFAULT_THREADS)
         self._observe(batch)
         history = self._frames[:, :: self.config.history_stride]  # (B, T, w), the newest last
