@@ -8,7 +8,7 @@ One annotation, from the ground truth of frame 0 of the seed-0 in-domain episode
 points, NAMES), is propagated by the KeypointPipeline (correspondence on frame 0, online tracking
 after, depth from the sim for lifting and occlusion) onto expert episodes of every condition of the
 success table (VARIANTS): in-domain (other seeds), spawn range x2, an orange and a purple cube (the
-annotation saw a teal one), a 2.5 cm cube (annotated: 3.5 cm), 2 and 4 distractor cubes.
+annotation saw a teal one), a 5 cm cube (half size 2.5 cm; annotated: 7 cm), 2 and 4 distractor cubes.
 Metrics are score-keypoints' own (lerobot_p3po.score.metrics): on frames where the landmark is
 visible, median / p90 px and the shares within 3 and 5 px; TAP-Vid delta_avg, occlusion accuracy
 and average Jaccard; the first frame (correspondence only) apart. Speeds: correspondence seconds

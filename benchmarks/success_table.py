@@ -41,7 +41,7 @@ ROWS = {  # how the paper groups them
     "spatial_x2": "spatial (spawn range x2)",
     "new_colour_orange": "new object: orange cube",
     "new_colour_purple": "new object: purple cube",
-    "new_size_small": "new object: small cube (2.5 cm)",
+    "new_size_small": "new object: smaller cube (5 cm, not 7)",
     "distractors_2": "2 distractors",
     "distractors_4": "4 distractors",
 }
@@ -143,7 +143,7 @@ def plot(table: dict, path: Path) -> None:
     ax.set_xticks(x, [ROWS[c] for c in conds], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 105)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))  # outside: bars reach 100%
     ax.set_title("xArm lift: success over evaluation episodes (fixed seeds)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -139,11 +139,11 @@ OCC_WINDOW, OCC_QUANTILE = 1, 0.75
 def _object_mask(rgb: np.ndarray, pts: np.ndarray, groups) -> np.ndarray:
     """(H, W) bool: each group's object, the pixels around its points that stand out from the
     local background (the classical correspondence's saliency, weight-free)."""
-    from lerobot_p3po.backends.classical_correspondence import _roi, salient_mask, to_lab
+    from lerobot_p3po.backends.classical_correspondence import object_roi, salient_mask, to_lab
 
     mask = np.zeros(rgb.shape[:2], bool)
     for g in groups:
-        x0, y0, x1, y1 = _roi(pts[np.asarray(g)], rgb.shape[:2])
+        x0, y0, x1, y1 = object_roi(pts[np.asarray(g)], rgb.shape[:2])
         if x1 > x0 and y1 > y0:
             lab = to_lab(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
             mask[y0:y1, x0:x1] |= salient_mask(lab, pts[np.asarray(g)] - (x0, y0))

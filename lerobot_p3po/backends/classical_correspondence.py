@@ -59,7 +59,7 @@ def group_points(points: np.ndarray, image_size: tuple[int, int], object_ids=Non
     return [np.flatnonzero(label == g) for g in dict.fromkeys(label.tolist())]
 
 
-def _roi(points: np.ndarray, shape: tuple[int, int], margin_frac: float = 0.6, min_margin: int = 8):
+def object_roi(points: np.ndarray, shape: tuple[int, int], margin_frac: float = 0.6, min_margin: int = 8):
     """Integer box (x0, y0, x1, y1), exclusive end, around the points plus a margin."""
     h, w = shape
     lo, hi = points.min(0), points.max(0)
@@ -133,7 +133,7 @@ def channels(lab: np.ndarray, hue_ab: np.ndarray | None, chroma_ref: float) -> n
 def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray) -> ObjectModel:
     pts = points[index]
     h, w = lab.shape[:2]
-    x0, y0, x1, y1 = _roi(pts, (h, w))
+    x0, y0, x1, y1 = object_roi(pts, (h, w))
     mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32))
     # Grow the ROI to the whole salient object (at most twice the points' box each way), so the
     # template holds the object's silhouette, not only the neighbourhood of the points.
