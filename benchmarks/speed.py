@@ -153,10 +153,10 @@ def main() -> None:
     pol.reset()
     kp = {"observation.keypoints": torch.randn(1, 3 * K)}
     p_ms = latency_ms(lambda: pol.select_action(kp), 300)  # the default: every core (inference_threads=0)
-    threads = torch.get_num_threads()
+    threads, default = torch.get_num_threads(), pol.config.inference_threads
     pol.config.inference_threads = 1
     p_ms_1 = latency_ms(lambda: pol.select_action(kp), 300)
-    pol.config.inference_threads = 0
+    pol.config.inference_threads = default
     torch.set_num_threads(threads)  # ACT with as many threads as P3-PO's default
     act.eval()
     img = {"observation.image": torch.rand(1, 3, H, H), "observation.state": torch.randn(1, 4)}

@@ -25,7 +25,6 @@ from pathlib import Path
 
 BIN = Path(sys.executable).parent
 EVAL_SEED = 1000
-ENV = {"HF_HUB_OFFLINE": "1"}  # for every lerobot-eval; main() adds the thread count
 # The training distribution is the scene's default (teal cube of half size 3.5 cm, +-5 cm spawn).
 CONDITIONS: dict[str, list[str]] = {
     "in_domain": [],
@@ -47,7 +46,7 @@ ROWS = {  # how the paper groups them
 }
 
 
-def run_cell(name: str, ckpt: str, extra: list[str], cond: str, n: int, out: Path) -> dict:
+def run_cell(name: str, ckpt: str, extra: list[str], cond: str, n: int, out: Path, env: dict) -> dict:
     cell = out / "cells" / f"{name}__{cond}"
     info_path = cell / "eval_info.json"
     if info_path.exists():
@@ -60,7 +59,7 @@ def run_cell(name: str, ckpt: str, extra: list[str], cond: str, n: int, out: Pat
     log = cell.with_suffix(".log")
     cell.parent.mkdir(parents=True, exist_ok=True)
     with log.open("w") as f:
-        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **ENV})
+        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
     if r.returncode != 0:
         raise SystemExit(f"[success] {name} / {cond} failed: see {log}")
     info = json.loads(info_path.read_text())
@@ -89,10 +88,11 @@ def main() -> None:
         name, rest = spec.split("=", 1)
         ckpt, _, extra = rest.partition("::")
         cells += [(name, ckpt, extra.split(), cond) for cond in conds]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     if a.jobs > 1:  # a core each: OpenMP threads of two processes sharing a core wait on each other
-        ENV["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // a.jobs))
+        env["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // a.jobs))
     with ThreadPoolExecutor(max_workers=a.jobs) as pool:  # threads only wait on lerobot-eval processes
-        infos = list(pool.map(lambda c: run_cell(*c, a.n_episodes, out), cells))
+        infos = list(pool.map(lambda c: run_cell(*c, a.n_episodes, out, env), cells))
     table: dict[str, dict[str, list[int]]] = {}
     for (name, _, _, cond), info in zip(cells, infos, strict=True):
         n = int(info["overall"]["n_episodes"])
