@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pyarrow.parquet as pq
 
-from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES
+from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES
 
 root = sys.argv[1] if len(sys.argv) > 1 else "benchmarks/out/xarm_lift_kp"
 t = pq.read_table(sorted(glob.glob(root + "/data/*/*.parquet"))).to_pandas()

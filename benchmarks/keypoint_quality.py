@@ -9,7 +9,7 @@ points, NAMES), is propagated by the KeypointPipeline (correspondence on frame 0
 after, depth from the sim for lifting and occlusion) onto expert episodes of every condition of the
 success table (VARIANTS): in-domain (other seeds), spawn range x2, an orange and a purple cube (the
 annotation saw a teal one), a 5 cm cube (half size 2.5 cm; annotated: 7 cm), 2 and 4 distractor cubes.
-Metrics are score-keypoints' own (lerobot_p3po.score.metrics): on frames where the landmark is
+Metrics are score-keypoints' own (lerobot_p3po.scoring.metrics): on frames where the landmark is
 visible, median / p90 px and the shares within 3 and 5 px; TAP-Vid delta_avg, occlusion accuracy
 and average Jaccard; the first frame (correspondence only) apart. Speeds: correspondence seconds
 per episode, tracker frames per second (tracker calls only; no rendering or decoding), pipeline
@@ -35,10 +35,10 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.env.expert import run_expert_episode
-from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv
-from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings
-from lerobot_p3po.score import metrics
+from lerobot_p3po.sims.xarm.expert import episode_phases, run_expert_episode
+from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+from lerobot_p3po.scoring import metrics
 
 # The benchmark's point set (benchmarks/run_all.sh, the policy's input).
 NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip", "right_fingertip"]
@@ -54,7 +54,6 @@ VARIANTS = {
     "distractors_4": {"num_distractors": 4},
 }
 SEED0 = {v: 1000 * (i + 1) for i, v in enumerate(VARIANTS)}
-GRASP_STEPS = 40
 
 
 def rollout(variant: str, seed: int, cache: Path, max_steps: int = 300) -> dict[str, np.ndarray]:
@@ -83,12 +82,6 @@ def rollout(variant: str, seed: int, cache: Path, max_steps: int = 300) -> dict[
     cache.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **out)
     return out
-
-
-def phases(act: np.ndarray) -> np.ndarray:
-    closing = act[:, 3] > 0
-    since = np.cumsum(closing) * closing
-    return np.where(~closing, "approach", np.where(since <= GRASP_STEPS, "grasp", "lift"))
 
 
 def run_episode(pipe: KeypointPipeline, ep: dict) -> dict:
@@ -126,7 +119,7 @@ def run_episode(pipe: KeypointPipeline, ep: dict) -> dict:
     t_corr, t_track = timing["corr"], timing["track"]
     gt, gt_vis = ep["lm"][:, SEL], ep["vis"][:, SEL]
     return {"err": np.linalg.norm(pts - gt, axis=-1), "err3d": np.linalg.norm(p3d - ep["lm3d"][:, SEL], axis=-1),
-            "gt_vis": gt_vis, "vis": vis, "phase": phases(ep["act"]),
+            "gt_vis": gt_vis, "vis": vis, "phase": episode_phases(ep["act"]),
             "t_corr": t_corr, "t_track": t_track, "t_pipe": t_pipe, "frames": n}
 
 

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 from lerobot.datasets.dataset_tools import modify_features
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot_p3po.processors.propagate import write_column_stats
+from lerobot_p3po.dataset.columns import write_column_stats
 
 from lerobot_p3po import geometry
-from lerobot_p3po.env import LANDMARK_NAMES
+from lerobot_p3po.sims.xarm import LANDMARK_NAMES
 
 KP, LM3D = "observation.keypoints", "observation.landmarks_3d"
 

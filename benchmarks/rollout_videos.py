@@ -22,7 +22,7 @@ from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.factory import make_pre_post_processors
 
 import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm)
-from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.sims.xarm import LANDMARK_NAMES, XarmLiftEnv
 from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy
 from lerobot_p3po.visualize import draw, write_mp4
 

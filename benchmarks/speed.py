@@ -82,9 +82,9 @@ def latency_ms(fn, n: int) -> float:
 def online(ckpt: str, episodes: int = 2) -> None:
     from lerobot.envs.utils import preprocess_observation
 
-    from lerobot_p3po.env import XarmLiftEnv
-    from lerobot_p3po.env.expert import ScriptedExpert
-    from lerobot_p3po.keypoints import KeypointPipeline
+    from lerobot_p3po.sims.xarm import XarmLiftEnv
+    from lerobot_p3po.sims.xarm.expert import ScriptedExpert
+    from lerobot_p3po.pipeline import KeypointPipeline
 
     policy = P3POPolicy.from_pretrained(ckpt)
     policy.eval()

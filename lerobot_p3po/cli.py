@@ -8,10 +8,10 @@ import sys
 from lerobot_p3po.errors import P3POError
 
 COMMANDS = {
-    "record": ("lerobot_p3po.record", "record scripted-expert demonstrations of the xArm sim"),
-    "annotate": ("lerobot_p3po.annotate", "click K points on one frame (browser page or --points)"),
+    "record": ("lerobot_p3po.sims.record", "record scripted-expert demonstrations of the xArm sim"),
+    "annotate": ("lerobot_p3po.annotation.page", "click K points on one frame (browser page or --points)"),
     "propagate": ("lerobot_p3po.processors.propagate", "propagate the points to every frame, lift to 3D"),
-    "score-keypoints": ("lerobot_p3po.score", "score propagated keypoints against sim ground truth"),
+    "score-keypoints": ("lerobot_p3po.scoring", "score propagated keypoints against sim ground truth"),
     "visualize": ("lerobot_p3po.visualize", "render an episode with its tracked points (mp4)"),
 }
 

@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_p3po.errors import P3POError, parse_flags
-from lerobot_p3po.score import load_columns, match_landmarks
+from lerobot_p3po.scoring import load_columns, match_landmarks
 
 # Distinct colours (RGB), cycled for more points.
 PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),

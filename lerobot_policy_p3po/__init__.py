@@ -1,15 +1,11 @@
 """LeRobot plugin entry point: LeRobot imports this module at start-up (its name is the
-distribution's name). Importing it registers `--env.type=xarm` and `--policy.type=p3po`."""
+distribution's name). Importing it registers `--env.type=xarm` and `--policy.type=p3po`, and
+changes nothing else in LeRobot or the process (tests/test_plugin.py)."""
 
-import lerobot_p3po.env  # noqa: F401  (registers the xarm env)
+import lerobot_p3po.sims.xarm  # noqa: F401  (registers the xarm env)
 
 try:
     import lerobot_p3po.policies.p3po  # noqa: F401  (registers the p3po policy)
 except ModuleNotFoundError as e:  # the policy package may be absent in a partial checkout
     if e.name and not e.name.startswith("lerobot_p3po.policies"):
         raise
-
-# Small numeric datasets (keypoints) answer training-history queries from memory (see the module).
-from lerobot_p3po import fast_queries  # noqa: E402
-
-fast_queries.install()

@@ -14,8 +14,8 @@ camera intrinsics. A NEW dataset is written (the source is only read) with
   observation.keypoints_2d       float32 (K*2,)  names <label>.u/.v, pixels
   observation.keypoints_visible  float32 (K,)    1 where the point is visible
 
-their statistics in meta/stats.json, the annotation (`info["p3po_annotation"]`, reference image
-included) and the pipeline settings (`info["p3po_pipeline"]`) in the `info` of
+their statistics in meta/stats.json, the annotation (`info[INFO_ANNOTATION]`, reference image
+included) and the pipeline settings (`info[INFO_PIPELINE]`) in the `info` of
 `observation.keypoints`, and a dataset card (README.md). `--output.points_only=true` drops the
 video/image columns, so training a point policy never decodes video.
 
@@ -37,15 +37,25 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.backends.options import CoTrackerOptions, DepthAnythingOptions, DIFTOptions, DINOv2Options
+from lerobot_p3po.correspondence.dift import DIFTOptions
+from lerobot_p3po.correspondence.dinov2 import DINOv2Options
+from lerobot_p3po.dataset.columns import (
+    INFO_ANNOTATION,
+    INFO_PIPELINE,
+    KEYPOINTS,
+    KEYPOINTS_2D,
+    KEYPOINTS_VISIBLE,
+    keypoint_features,
+    write_column_stats,
+)
+from lerobot_p3po.dataset.frames import episode_frames
+from lerobot_p3po.depth.depth_anything import DepthAnythingOptions
 from lerobot_p3po.errors import P3POError, parse_flags
-from lerobot_p3po.keypoints import KeypointPipeline, PipelineSettings
+from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+from lerobot_p3po.tracking.cotracker import CoTrackerOptions
 
 log = logging.getLogger("lerobot_p3po.propagate")
 
-KEYPOINTS = "observation.keypoints"
-KEYPOINTS_2D = "observation.keypoints_2d"
-KEYPOINTS_VISIBLE = "observation.keypoints_visible"
 PARTIAL_SUFFIX = ".partial"
 
 
@@ -84,11 +94,11 @@ class PropagateConfig:
 
 # ---- inputs --------------------------------------------------------------------------------------
 def pipeline_settings(cfg: PropagateConfig) -> PipelineSettings:
-    options = {}
-    for name in (cfg.correspondence, cfg.tracker, cfg.depth):
+    options = {}  # the flag group of each chosen deep backend (--dift.*, --cotracker.*, ...)
+    for stage, name in (("correspondence", cfg.correspondence), ("tracker", cfg.tracker), ("depth", cfg.depth)):
         opts = getattr(cfg, name, None)
         if opts is not None and hasattr(opts, "__dataclass_fields__"):
-            options[name] = asdict(opts)
+            options[stage] = asdict(opts)
     return PipelineSettings(
         correspondence=cfg.correspondence, tracker=cfg.tracker, depth=cfg.depth, frame=cfg.frame,
         depth_window=cfg.depth_window, options=options,
@@ -159,64 +169,6 @@ def run_key(ann: Annotation, settings: PipelineSettings, camera: str, src_info: 
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-# ---- frames --------------------------------------------------------------------------------------
-def episode_frames(ds, ep: int, camera: str, depth_key: str | None):
-    """All RGB frames (T, H, W, 3) uint8 and depth (T, H, W) metres (or None) of one episode,
-    decoded in one pass per video."""
-    import torch
-
-    meta = ds.meta
-    row = meta.episodes[ep]
-    lo, hi = int(row["dataset_from_index"]), int(row["dataset_to_index"])
-
-    def decode(key: str, is_depth: bool):
-        from lerobot.datasets.video_utils import decode_video_frames
-
-        stamps = _timestamps(ds, lo, hi)
-        t0 = row[f"videos/{key}/from_timestamp"]
-        path = ds.root / meta.get_video_file_path(ep, key)
-        out = decode_video_frames(path, [t0 + t for t in stamps], ds.tolerance_s, getattr(ds, "_video_backend", None),
-                                  return_uint8=not is_depth, is_depth=is_depth)
-        return out
-
-    if camera in meta.video_keys:
-        rgb = decode(camera, False)
-        rgb = rgb.permute(0, 2, 3, 1).numpy() if isinstance(rgb, torch.Tensor) else np.asarray(rgb)
-        if rgb.dtype != np.uint8:
-            rgb = (rgb * 255).round().clip(0, 255).astype(np.uint8)
-    else:
-        rgb = np.stack([_item_image(ds[i][camera]) for i in range(lo, hi)])
-    depth = None
-    if depth_key is not None:
-        if depth_key in meta.video_keys:
-            from lerobot.configs.video import DepthEncoderConfig
-            from lerobot.datasets.depth_utils import dequantize_depth
-
-            enc = DepthEncoderConfig.from_video_info(meta.features[depth_key].get("info"))
-            q = decode(depth_key, True)
-            d = dequantize_depth(q, depth_min=enc.depth_min, depth_max=enc.depth_max, shift=enc.shift,
-                                 use_log=enc.use_log, output_unit="m")
-            d = d.numpy() if isinstance(d, torch.Tensor) else np.asarray(d)
-        else:
-            d = np.stack([np.asarray(ds[i][depth_key], np.float32) for i in range(lo, hi)])
-            unit = (meta.features[depth_key].get("info") or {}).get("depth_unit", "m")
-            if unit == "mm" or ds.depth_output_unit == "mm":
-                d = d / 1000.0
-        depth = d.reshape(len(rgb), *rgb.shape[1:3]).astype(np.float32)
-    return rgb, depth
-
-
-def _timestamps(ds, lo: int, hi: int) -> list[float]:
-    return [float(t) for t in np.asarray(ds.hf_dataset.select(range(lo, hi)).with_format("numpy")["timestamp"])]
-
-
-def _item_image(img) -> np.ndarray:
-    a = img.numpy() if hasattr(img, "numpy") else np.asarray(img)
-    if a.ndim == 3 and a.shape[0] in (1, 3):
-        a = a.transpose(1, 2, 0)
-    return (a * 255).round().clip(0, 255).astype(np.uint8) if a.dtype != np.uint8 else a
-
-
 # ---- propagation ---------------------------------------------------------------------------------
 def propagate_episode(pipe: KeypointPipeline, rgb, depth, intrinsics, extrinsics) -> dict[str, np.ndarray]:
     pipe.reset()
@@ -228,26 +180,6 @@ def propagate_episode(pipe: KeypointPipeline, rgb, depth, intrinsics, extrinsics
         vis.append(fr.visible)
     return {"keypoints": np.stack(k3).astype(np.float32), "keypoints_2d": np.stack(k2).astype(np.float32),
             "visible": np.stack(vis).astype(np.float32)}
-
-
-def keypoint_features(ann: Annotation, settings: PipelineSettings, camera: str) -> dict[str, dict]:
-    labels = ann.labels
-    unit = "pixels (u, v); z = 0 (--depth=none)" if settings.depth == "none" else f"metres, {settings.frame} frame"
-    return {
-        KEYPOINTS: {
-            "dtype": "float32", "shape": (3 * len(labels),), "names": [f"{lab}.{c}" for lab in labels for c in "xyz"],
-            "info": {
-                "p3po_annotation": ann.to_dict(with_image=True),
-                "p3po_pipeline": asdict(settings),
-                "camera": camera,
-                "unit": unit,
-                "frame": settings.frame,
-            },
-        },
-        KEYPOINTS_2D: {"dtype": "float32", "shape": (2 * len(labels),),
-                       "names": [f"{lab}.{c}" for lab in labels for c in "uv"]},
-        KEYPOINTS_VISIBLE: {"dtype": "float32", "shape": (len(labels),), "names": list(labels)},
-    }
 
 
 def _row_order(root: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -294,7 +226,7 @@ Point Priors for Robot Policies"): {ann.num_points} points ({labels}) clicked on
 - correspondence: `{settings.correspondence}`, tracking: `{settings.tracker}` (online, one frame per
   step), depth: `{settings.depth}`, frame: `{settings.frame}`.
 - The annotation (with its reference image, PNG base64) is in `meta/info.json` under
-  `features["{KEYPOINTS}"]["info"]["p3po_annotation"]`, the pipeline settings under `["p3po_pipeline"]`.
+  `features["{KEYPOINTS}"]["info"]["{INFO_ANNOTATION}"]`, the pipeline settings under `["{INFO_PIPELINE}"]`.
 - {"Points only: video/image columns of the source were dropped." if cfg.output.points_only else
    "All columns of the source are kept."}
 - {info.get("total_episodes")} episodes, {info.get("total_frames")} frames, {info.get("fps")} fps.
@@ -302,18 +234,6 @@ Point Priors for Robot Policies"): {ann.num_points} points ({labels}) clicked on
 Train a point policy: `lerobot-train --dataset.repo_id={cfg.output.repo_id} --policy.type=p3po`.
 """
     (root / "README.md").write_text(text)
-
-
-def write_column_stats(root: Path, values: dict[str, np.ndarray], feats: dict[str, dict], eps: np.ndarray) -> None:
-    """Adds the statistics of new columns (values per row, `eps` the rows' episodes) to root's
-    stats.json: dataset_tools copies the source's statistics and computes none for added columns."""
-    from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
-    from lerobot.datasets.io_utils import load_stats, write_stats
-
-    ep_stats = [compute_episode_stats({n: values[n][eps == e] for n in feats}, feats) for e in np.unique(eps)]
-    stats = load_stats(root) or {}
-    stats.update(aggregate_stats(ep_stats))
-    write_stats(stats, root)
 
 
 def propagate(cfg: PropagateConfig) -> Path:

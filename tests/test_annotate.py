@@ -287,7 +287,7 @@ def test_from_landmarks_on_a_recorded_sim_episode(tmp_path):
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_p3po.env import LANDMARK_NAMES
+    from lerobot_p3po.sims.xarm import LANDMARK_NAMES
 
     root = tmp_path / "xarm_lift"
     r = subprocess.run([str(Path(sys.executable).parent / "lerobot-p3po"), "record", "--env.type=xarm",

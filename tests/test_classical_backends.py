@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.backends.classical_correspondence import ClassicalCorrespondence, group_points
-from lerobot_p3po.backends.classical_tracker import ClassicalTracker
-from lerobot_p3po.env.expert import run_expert_episode
-from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.correspondence.classical import ClassicalCorrespondence, group_points
+from lerobot_p3po.tracking.classical import ClassicalTracker
+from lerobot_p3po.sims.xarm.expert import run_expert_episode
+from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
 
 # Every landmark a person can click on the first frame (the right fingertip is always hidden).
 NAMES = [n for n in LANDMARK_NAMES if n != "right_fingertip"]
@@ -92,8 +92,15 @@ def test_tracker_holds_points_when_the_object_vanishes(reference, in_domain):
     assert np.abs(p - before).max() < 3.5
 
 
-def test_options_are_checked(reference):
-    with pytest.raises(ValueError, match="unknown classical backend option"):
-        ClassicalCorrespondence(reference, bogus=1)
-    ClassicalCorrespondence(reference, search_px=4)  # a tracker option: ignored by the correspondence
-    ClassicalTracker(reference, num_scales=9)
+def test_options_are_checked_per_stage(reference):
+    from lerobot_p3po.correspondence import make_correspondence
+    from lerobot_p3po.errors import P3POError
+    from lerobot_p3po.tracking import make_tracker
+
+    with pytest.raises(P3POError, match="unknown classical correspondence option"):
+        make_correspondence("classical", reference, {"bogus": 1})
+    with pytest.raises(P3POError, match=r"unknown classical tracker option\(s\) \['num_scales'\]"):
+        make_tracker("classical", reference, {"num_scales": 9})  # a correspondence option, not the tracker's
+    corr = make_correspondence("classical", reference, {"num_scales": 9})
+    assert len(corr.scales) == 9
+    assert make_tracker("classical", reference, {"search_px": 4}).search_px == 4

@@ -27,9 +27,14 @@ import pytest
 import torch
 
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.backends import make_correspondence, make_depth, make_tracker
-from lerobot_p3po.backends.feature_matching import cosine_map, match_features, require, sample_features
-from lerobot_p3po.backends.options import CoTrackerOptions, DepthAnythingOptions, DIFTOptions, DINOv2Options
+from lerobot_p3po.correspondence import make_correspondence
+from lerobot_p3po.depth import make_depth
+from lerobot_p3po.tracking import make_tracker
+from lerobot_p3po.correspondence.features import cosine_map, match_features, require, sample_features
+from lerobot_p3po.correspondence.dift import DIFTOptions
+from lerobot_p3po.correspondence.dinov2 import DINOv2Options
+from lerobot_p3po.depth.depth_anything import DepthAnythingOptions
+from lerobot_p3po.tracking.cotracker import CoTrackerOptions
 from lerobot_p3po.errors import P3POError
 
 POINTS = [[20.0, 21.0], [41.0, 30.0], [30.0, 44.0]]  # >= 8 px from the border: distinct features
@@ -153,7 +158,7 @@ def tiny_sd(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def small_dift(monkeypatch):
-    from lerobot_p3po.backends import dift
+    from lerobot_p3po.correspondence import dift
 
     monkeypatch.setattr(dift, "MIN_SIDE", 64)  # feed the 64 px test image as is (users: >= 512)
     return dift
@@ -162,7 +167,7 @@ def small_dift(monkeypatch):
 def test_dift_real_path_self_correspondence(tiny_sd, small_dift):
     img = textured()
     opts = asdict(DIFTOptions(model_id=str(tiny_sd), ensemble_size=2))
-    corr = make_correspondence("dift", annotation(img), **opts)
+    corr = make_correspondence("dift", annotation(img), opts)
     assert corr.reference_features.shape == (32, 4, 4)  # up_blocks[1]: 1/16 of the input
     out = corr(img)
     assert out.shape == (3, 2) and out.dtype == np.float32
@@ -194,19 +199,19 @@ def test_dift_missing_weights_offline_is_one_line(monkeypatch, tmp_path):
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
     with pytest.raises(P3POError) as e:
         make_correspondence(
-            "dift", annotation(textured()), **asdict(DIFTOptions(model_id="nobody/no-such-sd"))
+            "dift", annotation(textured()), asdict(DIFTOptions(model_id="nobody/no-such-sd"))
         )
     assert_one_line(e, "nobody/no-such-sd", "--dift.model_id=/path", "network")
     (tmp_path / "unet").mkdir()  # a local directory that is not a complete SD repo
     with pytest.raises(P3POError) as e:
-        make_correspondence("dift", annotation(textured()), **asdict(DIFTOptions(model_id=str(tmp_path))))
+        make_correspondence("dift", annotation(textured()), asdict(DIFTOptions(model_id=str(tmp_path))))
     assert_one_line(e, "local directory", "--dift.model_id=/path")
 
 
 def test_missing_extra_says_which_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "diffusers", None)  # `import diffusers` now raises ImportError
     with pytest.raises(P3POError) as e:
-        make_correspondence("dift", annotation(textured()), **asdict(DIFTOptions()))
+        make_correspondence("dift", annotation(textured()), asdict(DIFTOptions()))
     assert_one_line(e, 'pip install "lerobot_policy_p3po[dift]"')
     monkeypatch.setitem(sys.modules, "transformers", None)
     with pytest.raises(P3POError) as e:
@@ -234,12 +239,12 @@ def tiny_dinov2(tmp_path_factory) -> Path:
 
 
 def test_dinov2_real_path_self_correspondence(tiny_dinov2, monkeypatch):
-    from lerobot_p3po.backends import dinov2
+    from lerobot_p3po.correspondence import dinov2
 
     monkeypatch.setattr(dinov2, "MIN_SIDE", 112)
     for img in (textured(), textured(48, 80, seed=7)):
         corr = make_correspondence(
-            "dinov2", annotation(img), **asdict(DINOv2Options(model_id=str(tiny_dinov2)))
+            "dinov2", annotation(img), asdict(DINOv2Options(model_id=str(tiny_dinov2)))
         )
         h, w = dinov2.work_size(*img.shape[:2], 14, 112)
         assert corr.reference_features.shape == (32, h // 14, w // 14)
@@ -254,7 +259,7 @@ def test_dinov2_missing_weights_offline_is_one_line(monkeypatch):
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
     with pytest.raises(P3POError) as e:
         make_correspondence(
-            "dinov2", annotation(textured()), **asdict(DINOv2Options(model_id="nobody/no-dino"))
+            "dinov2", annotation(textured()), asdict(DINOv2Options(model_id="nobody/no-dino"))
         )
     assert_one_line(e, "--dinov2.model_id=/path")
 
@@ -297,7 +302,7 @@ def _tiny_depth_anything(root: Path, kind: str) -> Path:
 
 def test_depth_anything_real_path(tmp_path):
     root = _tiny_depth_anything(tmp_path / "metric", "metric")
-    depth = make_depth("depth_anything", **asdict(DepthAnythingOptions(model_id=str(root))))
+    depth = make_depth("depth_anything", None, asdict(DepthAnythingOptions(model_id=str(root))))
     img = textured(48, 64)
     d = depth(img)
     assert d.shape == (48, 64) and d.dtype == np.float32
@@ -309,11 +314,11 @@ def test_depth_anything_rejects_relative_and_missing_models(tmp_path, monkeypatc
 
     root = _tiny_depth_anything(tmp_path / "relative", "relative")
     with pytest.raises(P3POError) as e:
-        make_depth("depth_anything", model_id=str(root), device="cpu")
+        make_depth("depth_anything", None, {"model_id": str(root), "device": "cpu"})
     assert_one_line(e, "metric")
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
     with pytest.raises(P3POError) as e:
-        make_depth("depth_anything", **asdict(DepthAnythingOptions(model_id="nobody/no-depth")))
+        make_depth("depth_anything", None, asdict(DepthAnythingOptions(model_id="nobody/no-depth")))
     assert_one_line(e, "--depth_anything.model_id=/path")
 
 
@@ -409,7 +414,7 @@ def test_cotracker_online_protocol_through_torch_hub(hub_repo):
     frames, shifts = square_video()
     pts = np.array([[12.0, 14.0], [20.0, 20.0], [50.0, 50.0]], np.float32)  # the last one on the background
     opts = asdict(CoTrackerOptions(repo=str(hub_repo)))
-    tracker = make_tracker("cotracker", annotation(frames[0], pts.tolist()), **opts)
+    tracker = make_tracker("cotracker", annotation(frames[0], pts.tolist()), opts)
     vis0 = tracker.init(frames[0], pts)
     assert vis0.shape == (3,) and vis0.all()
     first = tracker.model.log[0]
@@ -438,15 +443,15 @@ def test_cotracker_online_protocol_through_torch_hub(hub_repo):
 
 def test_cotracker_unreachable_is_one_line(tmp_path):
     with pytest.raises(P3POError) as e:  # a local directory that is not a torch.hub repo
-        make_tracker("cotracker", None, **asdict(CoTrackerOptions(repo=str(tmp_path))))
+        make_tracker("cotracker", None, asdict(CoTrackerOptions(repo=str(tmp_path))))
     assert_one_line(e, "--cotracker.repo=/path/to/co-tracker")
     with pytest.raises(P3POError) as e:  # GitHub offline, not in torch.hub's cache
-        make_tracker("cotracker", None, **asdict(CoTrackerOptions(repo="nobody/no-such-tracker")))
+        make_tracker("cotracker", None, asdict(CoTrackerOptions(repo="nobody/no-such-tracker")))
     assert_one_line(e, "network", "--cotracker.repo")
 
 
 def test_cotracker_track_before_init(hub_repo):
-    tracker = make_tracker("cotracker", None, **asdict(CoTrackerOptions(repo=str(hub_repo))))
+    tracker = make_tracker("cotracker", None, asdict(CoTrackerOptions(repo=str(hub_repo))))
     with pytest.raises(P3POError):
         tracker.track(np.zeros((8, 8, 3), np.uint8))
 
@@ -457,7 +462,7 @@ def test_dift_copy_without_tokenizer_is_refused(tiny_sd, small_dift, tmp_path):
 
     broken = shutil.copytree(tiny_sd, tmp_path / "sd", ignore=shutil.ignore_patterns("tokenizer"))
     with pytest.raises(P3POError) as e:
-        make_correspondence("dift", annotation(textured()), **asdict(DIFTOptions(model_id=str(broken))))
+        make_correspondence("dift", annotation(textured()), asdict(DIFTOptions(model_id=str(broken))))
     assert_one_line(e, "tokenizer", "--dift.model_id=/path")
 
 
@@ -465,7 +470,7 @@ def test_dift_copy_without_tokenizer_is_refused(tiny_sd, small_dift, tmp_path):
 def test_dift_on_cuda_float16(tiny_sd, small_dift):
     img = textured()
     corr = make_correspondence(
-        "dift", annotation(img), **asdict(DIFTOptions(model_id=str(tiny_sd), ensemble_size=2, device="cuda"))
+        "dift", annotation(img), asdict(DIFTOptions(model_id=str(tiny_sd), ensemble_size=2, device="cuda"))
     )
     assert corr.featurizer.dtype == torch.float16
     out = corr(img)

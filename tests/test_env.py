@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from lerobot_p3po import geometry
-from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
-from lerobot_p3po.env.expert import run_expert_episode
-from lerobot_p3po.env.scene import TABLE_TOP_Z, SceneError
+from lerobot_p3po.sims.xarm import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.sims.xarm.expert import run_expert_episode
+from lerobot_p3po.sims.xarm.scene import TABLE_TOP_Z, SceneError
 
 
 @pytest.fixture(scope="module")

@@ -1,10 +1,10 @@
-"""Lifting 2D points to 3D with depth (lerobot_p3po.keypoints.lift_points): holes, the far plane,
+"""Lifting 2D points to 3D with depth (lerobot_p3po.pipeline.lift_points): holes, the far plane,
 and which surface a point on a depth edge belongs to."""
 
 import numpy as np
 
 from lerobot_p3po import geometry
-from lerobot_p3po.keypoints import lift_points
+from lerobot_p3po.lifting import lift_points
 
 K = geometry.intrinsics_from_fovy(50.0, 64, 64)
 

@@ -23,7 +23,7 @@ from lerobot_p3po.policies.p3po.processor_p3po import make_p3po_pre_post_process
 import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm, as LeRobot's plugin discovery does)
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.keypoints import PipelineSettings
+from lerobot_p3po.pipeline import PipelineSettings
 
 K, A = 4, 4
 BIN = Path(sys.executable).parent
@@ -299,7 +299,7 @@ def test_save_load_round_trip(tmp_path):
 
 # ---- the real entry points on a tiny dataset ------------------------------------------------------
 def landmark_annotation() -> Annotation:
-    from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
+    from lerobot_p3po.sims.xarm import LANDMARK_NAMES, XarmLiftEnv
 
     env = XarmLiftEnv(observation_height=224, observation_width=224)
     try:
@@ -446,7 +446,7 @@ def test_landmark_oracle_reads_ground_truth():
     """Online keypoints from the env's observation (as lerobot-eval batches it) are the sim's truth."""
     from lerobot.envs.utils import preprocess_observation
 
-    from lerobot_p3po.env import LANDMARK_NAMES, XarmLiftEnv
+    from lerobot_p3po.sims.xarm import LANDMARK_NAMES, XarmLiftEnv
 
     ann = landmark_annotation()
     cfg = small_config(

@@ -12,10 +12,10 @@ from lerobot_p3po.processors import propagate as prop
 
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.cli import main as cli
-from lerobot_p3po.env.expert import run_expert_episode
-from lerobot_p3po.env.xarm_lift import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.sims.xarm.expert import run_expert_episode
+from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.record import _frame, dataset_features
+from lerobot_p3po.sims.record import _frame, dataset_features
 
 NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip"]
 STEPS = 40
@@ -112,7 +112,7 @@ def test_new_columns_stats_and_info(work, propagated):
 
 
 def test_points_close_to_ground_truth(propagated):
-    from lerobot_p3po.score import score
+    from lerobot_p3po.scoring import score
 
     res = score(propagated)
     assert res["overall"]["median_px"] < 2.5 and res["overall"]["within5"] > 0.9, res["overall"]

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lerobot_p3po.env import LANDMARK_NAMES
+from lerobot_p3po.sims.xarm import LANDMARK_NAMES
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -110,7 +110,7 @@ def test_bad_flags_are_one_line(tmp_path, flag):
 
 
 def test_recorded_extrinsics_are_the_env_camera_pose(recorded):
-    from lerobot_p3po.env import XarmLiftEnv
+    from lerobot_p3po.sims.xarm import XarmLiftEnv
 
     info = json.loads((recorded / "meta" / "info.json").read_text())
     t = np.array(info["features"]["observation.image"]["info"]["camera_extrinsics"])

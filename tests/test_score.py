@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from lerobot_p3po.score import metrics, phases
+from lerobot_p3po.scoring import metrics
+from lerobot_p3po.sims.xarm.expert import episode_phases as phases
 
 
 def test_metrics_hand_computed():

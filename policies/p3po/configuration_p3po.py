@@ -15,14 +15,13 @@ from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTr
 from lerobot.optim import AdamWConfig
 from lerobot.utils.constants import OBS_STATE
 
+from lerobot_p3po.dataset.columns import INFO_ANNOTATION, INFO_PIPELINE
+from lerobot_p3po.dataset.columns import KEYPOINTS as OBS_KEYPOINTS
 from lerobot_p3po.errors import P3POError
+from lerobot_p3po.keypoint_source import SOURCES as KEYPOINT_SOURCES
 
-OBS_KEYPOINTS = "observation.keypoints"
-# Keys of the `info` dict of the observation.keypoints feature (meta/info.json), written by propagate.
-INFO_ANNOTATION, INFO_PIPELINE = "p3po_annotation", "p3po_pipeline"
 logger = logging.getLogger(__name__)
 REPRESENTATIONS = ("points", "graph")
-KEYPOINT_SOURCES = ("pipeline", "landmarks")
 
 
 @PreTrainedConfig.register_subclass("p3po")
@@ -33,9 +32,12 @@ class P3POConfig(PreTrainedConfig):
     # Inputs / outputs
     n_obs_steps: int = 10
     """Observation history length (timesteps the transformer sees, current one included)."""
-    history_stride: int = 1
-    """Frames between two history steps: the history spans (n_obs_steps - 1) * stride + 1 frames. It
-    should cover the task's longest still phase (the sim's 40-frame gripper close: stride 5)."""
+    history_s: float = 3.0
+    """Seconds from the oldest history step to the newest. It should cover the task's longest still
+    phase: the sim's expert closes the gripper for 40 frames (2.7 s) before lifting (README)."""
+    history_stride: int | None = None
+    """Frames between two history steps; None: from history_s and the dataset's fps, set when
+    training starts and saved in the checkpoint (3 s at 15 fps with 10 steps: 5)."""
     chunk_size: int = 10
     """Actions predicted at every history position (the current one and chunk_size - 1 ahead)."""
     n_action_steps: int = 1
@@ -51,7 +53,7 @@ class P3POConfig(PreTrainedConfig):
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {"STATE": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD}
     )
-    """Normalisation of state and action by the processors (the keypoints are normalised in the model)."""
+    """Normalisation of keypoints, state and action (MEAN_STD, inside the model: see modeling_p3po)."""
 
     # Architecture
     encoder_hidden_dim: int = 512
@@ -76,10 +78,6 @@ class P3POConfig(PreTrainedConfig):
     """The annotation (Annotation.to_dict(with_image=True)), copied from the dataset's meta at training."""
     pipeline: dict | None = None
     """The keypoint pipeline settings (dataclasses.asdict(PipelineSettings)), copied like the annotation."""
-    train_threads: int = 0
-    """torch intra-op threads for training on CPU; 0: one per core (the in-memory data path is cheap)."""
-    inference_threads: int = 0
-    """torch intra-op threads for select_action on CPU; 0: torch's default (one per core, or OMP_NUM_THREADS)."""
 
     # Training preset
     optimizer_lr: float = 1e-4
@@ -99,7 +97,9 @@ class P3POConfig(PreTrainedConfig):
             raise P3POError(
                 f"unknown --policy.keypoints_source={self.keypoints_source}: use pipeline or landmarks"
             )
-        for name in ("n_obs_steps", "history_stride", "chunk_size", "n_action_steps", "n_layers", "n_heads"):
+        if self.history_s < 0:
+            raise P3POError(f"--policy.history_s={self.history_s} must be >= 0 (seconds)")
+        for name in ("n_obs_steps", "chunk_size", "n_action_steps", "n_layers", "n_heads"):
             if getattr(self, name) < 1:
                 raise P3POError(f"--policy.{name}={getattr(self, name)} must be at least 1")
         if self.n_action_steps > self.chunk_size:
@@ -112,6 +112,8 @@ class P3POConfig(PreTrainedConfig):
                 "temporal ensembling queries the model every step: set --policy.n_action_steps=1, or "
                 "--policy.temporal_ensemble_coeff=null to execute chunks"
             )
+        if self.history_stride is not None and self.history_stride < 1:
+            raise P3POError(f"--policy.history_stride={self.history_stride} must be at least 1 (or null)")
         if self.dim_model % self.n_heads:
             raise P3POError(
                 f"--policy.dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}"
@@ -121,6 +123,28 @@ class P3POConfig(PreTrainedConfig):
     @property
     def num_points(self) -> int:
         return self.input_features[OBS_KEYPOINTS].shape[0] // 3
+
+    def resolve_history(self, fps: float) -> None:
+        """Sets history_stride from history_s and the dataset's fps, unless it was given."""
+        if self.history_stride is None:
+            self.history_stride = max(1, round(self.history_s * fps / max(self.n_obs_steps - 1, 1)))
+
+    @property
+    def stride(self) -> int:
+        if self.history_stride is None:
+            raise P3POError("the history stride is not set: train on a dataset (it is derived from its fps)")
+        return self.history_stride
+
+    @property
+    def observation_offsets(self) -> list[int]:
+        """Frame offsets of the history steps, the oldest first, 0 the newest."""
+        return list(range((1 - self.n_obs_steps) * self.stride, 1, self.stride))
+
+    @property
+    def action_offsets(self) -> list[int]:
+        """History position i (at frame offset i * stride) predicts the actions of the chunk_size
+        frames from its own frame on: every frame from the oldest one's to the newest's + chunk."""
+        return list(range((1 - self.n_obs_steps) * self.stride, self.chunk_size))
 
     def set_dataset_feature_metadata(self, features: dict[str, dict]) -> None:
         """Called by make_policy with the dataset's features: keeps only the policy's inputs and copies
@@ -179,15 +203,15 @@ class P3POConfig(PreTrainedConfig):
             raise P3POError("--policy.representation=graph needs at least 2 keypoints")
 
     # ---- LeRobot hooks -----------------------------------------------------------------------
+    # The policy reads its history and action chunks itself from memory (lerobot_p3po.dataset.training):
+    # LeRobot hands it one row per sample.
     @property
-    def observation_delta_indices(self) -> list[int]:
-        return list(range((1 - self.n_obs_steps) * self.history_stride, 1, self.history_stride))
+    def observation_delta_indices(self) -> None:
+        return None
 
     @property
-    def action_delta_indices(self) -> list[int]:
-        # History position i (i = 0 the oldest, at frame offset i * stride) predicts the actions of the
-        # chunk_size frames from its own frame on: every frame from the oldest one's to the newest's + chunk.
-        return list(range((1 - self.n_obs_steps) * self.history_stride, self.chunk_size))
+    def action_delta_indices(self) -> None:
+        return None
 
     @property
     def reward_delta_indices(self) -> None:

@@ -3,11 +3,15 @@
 Token layout: one token per history step, the encoded points of that step plus a learned action
 token and the step's position; step t attends to steps <= t only. The MLP head reads every
 position and predicts `chunk_size` actions from it; the loss is MSE over every position and chunk
-slot not padded (`action_is_pad`). At deployment the last position's chunk is executed, with
-temporal ensembling over the chunks of previous steps.
+slot not padded. At deployment the last position's chunk is executed, with temporal ensembling
+over the chunks of previous steps.
 
-Keypoints are normalised inside the model (buffers saved with the weights), so dataset keypoints
-(training) and keypoints computed online from the camera (lerobot-eval) go through the same path.
+Everything the model reads and writes is normalised inside it (MEAN_STD, buffers saved with the
+weights): keypoints from the dataset, keypoints computed online from the camera (after LeRobot's
+preprocessor) and the history read from memory in training take one path. In training the policy
+reads each sample's history and action chunk from memory (lerobot_p3po.dataset.training), as
+LeRobot hands it the current row only; at deployment a keypoint source (lerobot_p3po.keypoint_source)
+turns each camera frame into points.
 """
 
 from __future__ import annotations
@@ -19,17 +23,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
 from torch import Tensor, nn
 
 from lerobot_p3po.errors import P3POError
 
-OBS_DEPTH = "observation.depth"
-OBS_INTRINSICS, OBS_EXTRINSICS = "observation.camera_intrinsics", "observation.camera_extrinsics"
-OBS_LANDMARKS_PX, OBS_LANDMARKS_3D = "observation.landmarks_px", "observation.landmarks_3d"
-_TORCH_DEFAULT_THREADS = torch.get_num_threads()  # one per physical core, before anyone changes it
-MIN_STD = 1e-3  # a coordinate that barely moves in the data is not blown up by online noise
+EPS = 1e-8  # as LeRobot's MEAN_STD normaliser: (x - mean) / (std + EPS)
+MIN_KEYPOINT_STD = 1e-3  # a keypoint coordinate that barely moves in the data is not blown up by online noise
 
 
 # ---- the network (nanoGPT-style) ---------------------------------------------------------------
@@ -136,7 +137,8 @@ class PointPolicyNet(nn.Module):
         return self.act(self.attend(e, last_only=True)[:, -1])
 
 
-# ---- deployment helpers -----------------------------------------------------------------------
+
+# ---- deployment -------------------------------------------------------------------------------
 class TemporalEnsembler:
     """Averages, for each executed step, every chunk that predicted it: the i-th oldest gets weight
     exp(-coeff * i) (the oldest weighs most, as in the official code)."""
@@ -165,53 +167,15 @@ class TemporalEnsembler:
         return action
 
 
-def _landmark_indices(annotation) -> list[int]:
-    from lerobot_p3po.env import LANDMARK_NAMES
-
-    if not annotation.landmarks:
-        raise P3POError(
-            "--policy.keypoints_source=landmarks needs an annotation made from the sim's landmarks "
-            "(Annotation.landmarks is empty): use --policy.keypoints_source=pipeline"
-        )
-    unknown = [n for n in annotation.landmarks if n not in LANDMARK_NAMES]
-    if unknown:
-        raise P3POError(
-            f"unknown landmarks {unknown} in the annotation: use names of {', '.join(LANDMARK_NAMES)}"
-        )
-    return [LANDMARK_NAMES.index(n) for n in annotation.landmarks]
-
-
-class LandmarkOracle:
-    """The sim's ground-truth landmarks in place of correspondence + tracking + lifting: their exact
-    3D positions (`observation.landmarks_3d`, camera frame, hidden or not), in the pipeline's frame.
-    The upper bound of the propagation, for benchmarks; train it on a dataset whose keypoints are the
-    same ground truth (benchmarks/make_oracle_dataset.py)."""
-
-    def __init__(self, annotation, settings):
-        self.index, self.settings = _landmark_indices(annotation), settings
-
-    def reset(self) -> None:
-        pass
-
-    def __call__(self, landmarks_px, landmarks_3d, world_from_camera) -> np.ndarray:
-        from lerobot_p3po import geometry
-
-        if self.settings.depth == "none":  # the pipeline's 2D-only keypoints: (u, v, 0)
-            pts = np.asarray(landmarks_px, np.float32).reshape(-1, 2)[self.index]
-            return np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1)
-        p3 = np.asarray(landmarks_3d, np.float64).reshape(-1, 3)[self.index]
-        if self.settings.frame == "world":
-            p3 = geometry.camera_to_world(p3, world_from_camera)
-        return p3.astype(np.float32)
-
-
 # ---- the LeRobot policy -----------------------------------------------------------------------
 class P3POPolicy(PreTrainedPolicy):
     config_class = P3POConfig
     name = "p3po"
 
-    def __init__(self, config: P3POConfig, dataset_stats: dict | None = None, **kwargs):
+    def __init__(self, config: P3POConfig, dataset_stats: dict | None = None, dataset_meta=None, **kwargs):
         super().__init__(config)
+        if dataset_meta is not None:  # training: the history span in frames follows the dataset's fps
+            config.resolve_history(dataset_meta.fps)
         config.validate_features()
         self.config = config
         k3 = config.input_features[OBS_KEYPOINTS].shape[0]
@@ -220,27 +184,34 @@ class P3POPolicy(PreTrainedPolicy):
         point_dim = k3 if config.representation == "points" else k * (k - 1) // 2
         action_dim = config.output_features[ACTION].shape[0]
         self.model = PointPolicyNet(config, point_dim + self.state_dim, action_dim)
-        # Keypoint normalisation (mean/std of observation.keypoints over the dataset), saved with the
-        # weights; `graph` divides distances by the mean coordinate std (an isotropic scale).
-        self.register_buffer("kp_mean", torch.zeros(k3))
-        self.register_buffer("kp_std", torch.ones(k3))
-        stats = (dataset_stats or {}).get(OBS_KEYPOINTS)
-        if stats is not None:
-            self.kp_mean.copy_(torch.as_tensor(np.asarray(stats["mean"]), dtype=torch.float32).reshape(k3))
-            self.kp_std.copy_(torch.as_tensor(np.asarray(stats["std"]), dtype=torch.float32).reshape(k3))
+        # Normalisation (the dataset's mean/std), saved with the weights; `graph` divides distances by
+        # the mean coordinate std (an isotropic scale).
+        for key, name, dim in ((OBS_KEYPOINTS, "kp", k3), (OBS_STATE, "state", self.state_dim),
+                               (ACTION, "action", action_dim)):
+            self.register_buffer(f"{name}_mean", torch.zeros(dim))
+            self.register_buffer(f"{name}_std", torch.ones(dim))
+            stats = (dataset_stats or {}).get(key)
+            if stats is not None and dim:
+                for stat in ("mean", "std"):
+                    value = torch.as_tensor(np.asarray(stats[stat]), dtype=torch.float32).reshape(dim)
+                    getattr(self, f"{name}_{stat}").copy_(value)
         self._pair_i, self._pair_j = torch.triu_indices(k, k, offset=1)
+        self.frames = None  # training: every frame's keypoints/actions in memory
+        if dataset_meta is not None:
+            from lerobot_p3po.dataset.training import TrainingFrames, read_only
+
+            keys = [OBS_KEYPOINTS, ACTION, *([OBS_STATE] if config.use_state else [])]
+            self.frames = TrainingFrames.from_meta(dataset_meta, keys)
+            read_only(dataset_meta, set(keys))
+        self._source = None  # deployment: the keypoint source, made on first use
         self.reset()
 
     def get_optim_params(self) -> dict:
         return self.parameters()
 
-    def _set_threads(self, n: int) -> None:
-        if n > 0 and self.kp_mean.device.type == "cpu" and torch.get_num_threads() != n:
-            torch.set_num_threads(n)
-
-    # ---- features: raw keypoints (+ normalised state) -> per-step model inputs ----------------
+    # ---- features: raw keypoints (+ state) -> per-step model inputs ----------------------------
     def point_features(self, keypoints: Tensor, state: Tensor | None = None) -> Tensor:
-        """(..., K*3) raw keypoints (metres) -> (..., D) normalised model input."""
+        """(..., K*3) raw keypoints (metres) and raw state -> (..., D) normalised model input."""
         k3 = self.kp_mean.shape[0]
         if keypoints.shape[-1] != k3:
             raise P3POError(
@@ -248,20 +219,32 @@ class P3POPolicy(PreTrainedPolicy):
                 "use data propagated from the policy's annotation"
             )
         if self.config.representation == "points":
-            x = (keypoints - self.kp_mean) / self.kp_std.clamp(min=MIN_STD)
+            x = (keypoints - self.kp_mean) / self.kp_std.clamp(min=MIN_KEYPOINT_STD)
         else:
             p = keypoints.unflatten(-1, (-1, 3))
             d = (p[..., self._pair_i, :] - p[..., self._pair_j, :]).norm(dim=-1)
-            x = d / self.kp_std.mean().clamp(min=MIN_STD)
+            x = d / self.kp_std.mean().clamp(min=MIN_KEYPOINT_STD)
         if self.config.use_state:
-            x = torch.cat([x, state], dim=-1)
+            x = torch.cat([x, (state - self.state_mean) / (self.state_std + EPS)], dim=-1)
         return x
 
     # ---- training ---------------------------------------------------------------------------
+    def _with_history(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """LeRobot hands one row per sample: add its history and action chunk from memory."""
+        if batch[OBS_KEYPOINTS].ndim == 3 or self.frames is None:
+            return batch  # the batch holds histories already (B, T, K*3)
+        c, idx = self.config, batch["index"]
+        out = dict(batch)
+        for key in (OBS_KEYPOINTS, *([OBS_STATE] if c.use_state else [])):
+            out[key], out[f"{key}_is_pad"] = self.frames.gather(key, idx, c.observation_offsets)
+        out[ACTION], out["action_is_pad"] = self.frames.gather(ACTION, idx, c.action_offsets)
+        device = batch[OBS_KEYPOINTS].device
+        return {k: v.to(device) if isinstance(v, Tensor) else v for k, v in out.items()}
+
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if OBS_KEYPOINTS not in batch:
             raise P3POError(f"the batch has no {OBS_KEYPOINTS}: run `lerobot-p3po propagate` on the dataset")
-        self._set_threads(self.config.train_threads or _TORCH_DEFAULT_THREADS)
+        batch = self._with_history(batch)
         kp = batch[OBS_KEYPOINTS]
         if self.training and self.config.keypoint_noise_m > 0:
             # One offset per sample and coordinate, the same over its history: the propagation's
@@ -269,10 +252,10 @@ class P3POPolicy(PreTrainedPolicy):
             kp = kp + self.config.keypoint_noise_m * torch.randn_like(kp[:, :1])
         x = self.point_features(kp, batch.get(OBS_STATE))  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
-        c = self.config.chunk_size
-        s = self.config.history_stride
+        c, s = self.config.chunk_size, self.config.stride
+        actions = (batch[ACTION] - self.action_mean) / (self.action_std + EPS)
         # (B, T, C, A): position i, slot j -> action i * stride + j
-        target = batch[ACTION].unfold(1, c, 1)[:, ::s].transpose(-1, -2)
+        target = actions.unfold(1, c, 1)[:, ::s].transpose(-1, -2)
         valid = ~batch["action_is_pad"].unfold(1, c, 1)[:, ::s]  # (B, T, C)
         obs_pad = batch.get(f"{OBS_KEYPOINTS}_is_pad")
         if obs_pad is not None:  # a history position before the episode's start is a copy: no target
@@ -291,87 +274,36 @@ class P3POPolicy(PreTrainedPolicy):
             if self.config.temporal_ensemble_coeff is not None
             else None
         )
-        for tracker in getattr(self, "_trackers", []):
-            tracker.reset()
+        if self._source is not None:
+            self._source.reset()
 
-    def _pipeline_settings(self):
-        from lerobot_p3po.keypoints import PipelineSettings
+    def keypoint_source(self):
+        """The camera-to-keypoints step of this checkpoint (its annotation and pipeline settings)."""
+        if self._source is None:
+            from lerobot_p3po.annotation import Annotation
+            from lerobot_p3po.keypoint_source import make_keypoint_source
+            from lerobot_p3po.pipeline import PipelineSettings
 
-        if getattr(self, "_settings", None) is None:  # the config does not change: validate it once
-            self._settings = PipelineSettings(**(self.config.pipeline or {})).validate()
-        return self._settings
-
-    def _annotation(self):
-        from lerobot_p3po.annotation import Annotation
-
-        if self.config.annotation is None:
-            raise P3POError(
-                "this checkpoint carries no annotation (its dataset's meta had none): train on a dataset "
-                "written by `lerobot-p3po propagate`"
+            if self.config.annotation is None:
+                raise P3POError(
+                    "this checkpoint carries no annotation (its dataset's meta had none): train on a dataset "
+                    "written by `lerobot-p3po propagate`"
+                )
+            settings = PipelineSettings(**(self.config.pipeline or {})).validate()
+            self._source = make_keypoint_source(
+                self.config.keypoints_source, Annotation.from_dict(self.config.annotation), settings
             )
-        return Annotation.from_dict(self.config.annotation)
-
-    def _make_trackers(self, n: int) -> list:
-        ann, settings = self._annotation(), self._pipeline_settings()
-        if self.config.keypoints_source == "landmarks":
-            return [LandmarkOracle(ann, settings) for _ in range(n)]
-        from lerobot_p3po.keypoints import KeypointPipeline
-
-        return [KeypointPipeline(ann, settings) for _ in range(n)]
-
-    @torch.no_grad()
-    def online_keypoints(self, batch: dict[str, Tensor]) -> Tensor:
-        """Correspondence (first frame) / tracking + lifting on the env's camera -> (B, K*3) raw keypoints."""
-        oracle = self.config.keypoints_source == "landmarks"
-        if oracle and (OBS_LANDMARKS_PX not in batch or OBS_LANDMARKS_3D not in batch):
-            raise P3POError(
-                "--policy.keypoints_source=landmarks needs an env with ground-truth landmarks "
-                "(observation.landmarks_px and landmarks_3d): use --env.type=xarm"
-            )
-        settings = self._pipeline_settings()
-        lifts = settings.depth != "none" and not oracle  # the oracle's points are 3D already
-        if lifts and settings.depth == "dataset" and OBS_DEPTH not in batch:
-            raise P3POError(
-                "the policy lifts keypoints with the camera's depth but the env gives no observation.depth: "
-                "use --env.render_depth=true"
-            )
-        if lifts and OBS_INTRINSICS not in batch:
-            raise P3POError(
-                "the policy lifts keypoints to 3D but the env gives no observation.camera_intrinsics"
-            )
-        if settings.depth != "none" and settings.frame == "world" and OBS_EXTRINSICS not in batch:
-            raise P3POError(
-                "the policy's keypoints are in the world frame but the env gives no camera_extrinsics"
-            )
-
-        b = batch[OBS_LANDMARKS_PX if oracle else OBS_IMAGE].shape[0]
-        trackers = getattr(self, "_trackers", None)
-        if trackers is None or len(trackers) != b:
-            self._trackers = trackers = self._make_trackers(b)
-
-        def arr(key, i, shape=None):
-            if key not in batch:
-                return None
-            a = batch[key][i].detach().cpu().numpy()
-            return a.reshape(shape) if shape else a
-
-        out = []
-        for i, tracker in enumerate(trackers):
-            k, t, depth = arr(OBS_INTRINSICS, i, (3, 3)), arr(OBS_EXTRINSICS, i, (4, 4)), arr(OBS_DEPTH, i)
-            if oracle:
-                p3 = tracker(arr(OBS_LANDMARKS_PX, i), arr(OBS_LANDMARKS_3D, i), t)
-            else:
-                rgb = (batch[OBS_IMAGE][i].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8)
-                p3 = tracker(rgb.cpu().numpy(), depth, k, t).points_3d
-            out.append(torch.from_numpy(np.asarray(p3, np.float32).reshape(-1)))
-        return torch.stack(out).to(self.kp_mean.device)
+        return self._source
 
     def _observe(self, batch: dict[str, Tensor]) -> None:
         """Adds this step to the history. `observation.keypoints` (B, K*3) raw, when present, is used as
-        is; otherwise the keypoints are computed online from the camera (or the sim's landmarks)."""
-        kp = batch[OBS_KEYPOINTS] if OBS_KEYPOINTS in batch else self.online_keypoints(batch)
+        is; otherwise the keypoint source computes it from the camera (or the sim's landmarks)."""
+        if OBS_KEYPOINTS in batch:
+            kp = batch[OBS_KEYPOINTS]
+        else:
+            kp = self.keypoint_source()(batch).to(self.kp_mean.device)
         x = self.model.encoder(self.point_features(kp, batch.get(OBS_STATE)))  # (B, w)
-        span = (self.config.n_obs_steps - 1) * self.config.history_stride + 1
+        span = (self.config.n_obs_steps - 1) * self.config.stride + 1
         if self._frames is None or self._frames.shape[0] != x.shape[0]:
             # The first step is repeated back in time, as the dataset pads histories at an episode start.
             self._frames = x[:, None].repeat(1, span, 1)  # (B, span, w): every frame the history spans
@@ -380,16 +312,13 @@ class P3POPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """Observes this step; returns the chunk (B, chunk, A) predicted at the newest history position."""
+        """Observes this step; returns the chunk (B, chunk, A) of raw actions predicted at the newest
+        history position."""
         if self.training:  # eval() walks every module: ~0.15 ms, as much as a tenth of the call
             self.eval()
-        # The sim, the tracker and the policy run one after the other, so the policy may take every core:
-        # its call is bound by streaming 16 MB of weights through the caches, and two cores do it
-        # ~20% faster (benchmarks/RESULTS.md, Speed).
-        self._set_threads(self.config.inference_threads or _TORCH_DEFAULT_THREADS)
         self._observe(batch)
-        history = self._frames[:, :: self.config.history_stride]  # (B, T, w), the newest last
-        return self.model.newest_chunk(history)
+        history = self._frames[:, :: self.config.stride]  # (B, T, w), the newest last
+        return self.model.newest_chunk(history) * (self.action_std + EPS) + self.action_mean
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -1,19 +1,17 @@
-"""The online keypoint pipeline (paper §IV-A), shared by the dataset processor and the policy.
+"""Lifting (paper §IV-A): tracked 2D points -> 3D, with a depth map and the camera intrinsics.
 
-Per episode: the first frame goes through semantic correspondence (annotation -> this scene),
-every later frame through the point tracker, one frame per step, as at deployment. Each frame's
-2D points are lifted to 3D with depth and the camera intrinsics.
+Each point reads the depth of its own surface (a window straddling a depth edge is split into
+surfaces), carries its depth from frame to frame, and is flagged hidden when a surface lies in
+front of where it should be. The same code runs in `propagate` and at deployment.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from lerobot_p3po import geometry
-from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.errors import P3POError
+from lerobot_p3po.imaging import object_roi, salient_mask, to_lab
 
 # Depth readings outside this range are holes (0, NaN) or the far plane: never lifted from.
 MIN_VALID_DEPTH_M, MAX_VALID_DEPTH_M = 0.05, 3.5
@@ -22,42 +20,6 @@ EDGE_DEPTH_M = 0.02
 # The most a point's depth may change between two frames beyond its object's change (the sim's
 # gripper moves at most ~5 mm a frame in depth at 15 fps, its fingers ~1 mm relative to each other).
 MAX_DEPTH_STEP_M = 0.01
-
-
-@dataclass
-class KeypointFrame:
-    points_2d: np.ndarray  # (K, 2) float32 pixels (u, v)
-    points_3d: np.ndarray  # (K, 3) float32 metres, camera frame (or world frame, see `frame`)
-    visible: np.ndarray  # (K,) bool
-
-
-@dataclass
-class PipelineSettings:
-    """Backend choices; saved in datasets' meta and in policy checkpoints."""
-
-    correspondence: str = "classical"  # classical | dift | dinov2
-    tracker: str = "classical"  # classical | cotracker
-    depth: str = "dataset"  # dataset (camera depth) | depth_anything | none (2D only: z = 0)
-    frame: str = "camera"  # camera | world (needs extrinsics)
-    depth_window: int = 2  # lifting reads the median depth of the point's surface in a (2w+1)^2 window
-    # With depth, a point is occluded when its 3x3 window is (to its 75th percentile) this much
-    # nearer than the depth predicted for it (each point's depth is carried from frame to frame).
-    occlusion_depth_m: float = 0.01
-    options: dict = field(default_factory=dict)  # per-backend options, e.g. {"dift": {"t": 50}}
-
-    def validate(self) -> PipelineSettings:
-        from lerobot_p3po.backends import CORRESPONDENCE, DEPTH, TRACKERS
-
-        for what, value, known in (
-            ("correspondence", self.correspondence, CORRESPONDENCE),
-            ("tracker", self.tracker, TRACKERS),
-            ("depth", self.depth, (*DEPTH, "dataset", "none")),
-        ):
-            if value not in known:
-                raise P3POError(f"unknown --{what}={value}: use one of {', '.join(known)}")
-        if self.frame not in ("camera", "world"):
-            raise P3POError(f"unknown frame '{self.frame}': use camera or world")
-        return self
 
 
 def lift_points(
@@ -139,8 +101,6 @@ OCC_WINDOW, OCC_QUANTILE = 1, 0.75
 def _object_mask(rgb: np.ndarray, pts: np.ndarray, groups) -> np.ndarray:
     """(H, W) bool: each group's object, the pixels around its points that stand out from the
     local background (the classical correspondence's saliency, weight-free)."""
-    from lerobot_p3po.backends.classical_correspondence import object_roi, salient_mask, to_lab
-
     mask = np.zeros(rgb.shape[:2], bool)
     for g in groups:
         x0, y0, x1, y1 = object_roi(pts[np.asarray(g)], rgb.shape[:2])
@@ -150,61 +110,22 @@ def _object_mask(rgb: np.ndarray, pts: np.ndarray, groups) -> np.ndarray:
     return mask
 
 
-class KeypointPipeline:
-    """Correspondence on an episode's first frame, tracking after it, lifting on every frame.
+class PointLifter:
+    """Per-episode lifting state: each point's depth, carried from frame to frame. `reset()` at every
+    new episode; then call on each frame in order."""
 
-    Call `reset()` at every new episode, then the pipeline on each frame in order.
-    """
-
-    def __init__(self, annotation: Annotation, settings: PipelineSettings | None = None):
-        from lerobot_p3po.backends import make_correspondence, make_depth, make_tracker
-
-        self.annotation = annotation.validate()
-        if annotation.image is None:
-            raise P3POError("the annotation has no reference image: re-save it with `lerobot-p3po annotate`")
-        self.settings = (settings or PipelineSettings()).validate()
-        opts = self.settings.options
-        self.correspondence = make_correspondence(
-            self.settings.correspondence, annotation, **opts.get(self.settings.correspondence, {})
-        )
-        self.tracker = make_tracker(self.settings.tracker, annotation, **opts.get(self.settings.tracker, {}))
-        d = self.settings.depth
-        self.depth_model = None if d in ("dataset", "none") else make_depth(d, **opts.get(d, {}))
-        self._last_3d: np.ndarray | None = None
-        self._z: np.ndarray | None = None  # each point's current depth (m)
-        self._first = True
-        self._groups = getattr(self.tracker, "groups", None) or [np.arange(annotation.num_points)]
-
-    @property
-    def num_points(self) -> int:
-        return self.annotation.num_points
+    def __init__(self, groups: list[np.ndarray], depth_window: int = 2, occlusion_depth_m: float = 0.01):
+        self._groups = [np.asarray(g) for g in groups]
+        self.depth_window, self.occlusion_depth_m = depth_window, occlusion_depth_m
+        self.reset()
 
     def reset(self) -> None:
-        self._first = True
-        self._last_3d = None
-        self._z = None
+        self._last_3d: np.ndarray | None = None
+        self._z: np.ndarray | None = None  # each point's current depth (m)
 
-    def __call__(
-        self,
-        rgb: np.ndarray,
-        depth: np.ndarray | None,
-        intrinsics: np.ndarray | None,
-        world_from_camera: np.ndarray | None = None,
-    ) -> KeypointFrame:
-        if self._first:
-            self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
-            pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
-            vis = self.tracker.init(rgb, pts)
-            self._first = False
-        else:
-            pts, vis = self.tracker.track(rgb)
-        pts = np.asarray(pts, dtype=np.float32).reshape(-1, 2)
-        vis = np.asarray(vis, dtype=bool).reshape(-1)
-        p3, vis = self._lift_and_occlude(rgb, pts, vis, depth, intrinsics, world_from_camera)
-        return KeypointFrame(pts, p3, vis)
-
-    def _lift_and_occlude(self, rgb, pts, vis, depth, intrinsics, world_from_camera):
-        """Lifts the points; with depth, also decides occlusion the way depth sees it.
+    def __call__(self, rgb, pts, vis, depth, intrinsics, world_from_camera=None):
+        """(K, 2) points and their visibility on this frame -> (K, 3) points (camera frame, or world
+        frame when `world_from_camera` is given) and the visibility as depth sees it.
 
         Each point carries its own depth from frame to frame. A reading is accepted when it is within
         MAX_DEPTH_STEP_M of the point's prediction (its last depth moved by its object's depth change
@@ -212,25 +133,13 @@ class KeypointPipeline:
         is all nearer). Hidden points and rejected readings (the tracker slid onto the background or
         an occluder) are lifted at the prediction, not at what the pixel shows.
         """
-        s = self.settings
-        if s.depth == "none":
-            out = np.zeros((len(pts), 3), np.float32)
-            out[:, :2] = pts
-            return out, vis
         if intrinsics is None:
-            raise P3POError("lifting to 3D needs camera intrinsics: record them or use --depth=none")
-        if s.depth == "dataset":
-            if depth is None:
-                raise P3POError("--depth=dataset but there is no depth image: use --depth=depth_anything or none")
-        else:
-            depth = self.depth_model(rgb)
-        if s.frame == "world" and world_from_camera is None:
-            raise P3POError("frame=world needs camera extrinsics: record them or use frame=camera")
+            raise P3POError("lifting to 3D needs camera intrinsics: pass --intrinsics or use --depth=none")
         k = np.asarray(intrinsics, dtype=np.float64).reshape(3, 3)
-        t = None if s.frame == "camera" else np.asarray(world_from_camera, np.float64).reshape(4, 4)
+        t = None if world_from_camera is None else np.asarray(world_from_camera, np.float64).reshape(4, 4)
         # On an edge, a tracked point stays on the surface it was on; a new one takes its object's.
         first = self._z is None
-        cam, valid = lift_points(pts, depth, k, s.depth_window, None, prefer_depth=self._z,
+        cam, valid = lift_points(pts, depth, k, self.depth_window, None, prefer_depth=self._z,
                                  object_mask=_object_mask(rgb, pts, self._groups) if first else None)
         z = cam[:, 2].astype(np.float64)
         vis = vis.copy()
@@ -253,7 +162,7 @@ class KeypointPipeline:
                 if ok.any():
                     pred[g] += float(np.median(step[ok]))
             nearest = _window_max_depth(depth, pts, OCC_WINDOW, OCC_QUANTILE)
-            hidden = np.isfinite(pred) & (nearest < pred - s.occlusion_depth_m)
+            hidden = np.isfinite(pred) & (nearest < pred - self.occlusion_depth_m)
             vis &= ~hidden
             accept = valid & ~hidden & (np.abs(z - pred) <= MAX_DEPTH_STEP_M)
             use = ~accept & np.isfinite(pred)

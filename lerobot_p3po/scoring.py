@@ -21,9 +21,9 @@ import pyarrow.parquet as pq
 
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.errors import P3POError, parse_flags
+from lerobot_p3po.sims.xarm.expert import episode_phases
 
 THRESHOLDS_PX = (1, 2, 4, 8, 16)
-GRASP_STEPS = 40  # the expert closes the gripper for 40 steps before lifting
 
 
 @dataclass
@@ -103,17 +103,6 @@ def metrics(err: np.ndarray, gt_vis: np.ndarray, pred_vis: np.ndarray) -> dict[s
     return out
 
 
-def phases(action: np.ndarray, episode: np.ndarray) -> np.ndarray:
-    """approach (gripper commanded open), grasp (first GRASP_STEPS closing steps), lift (after)."""
-    phase = np.empty(len(action), dtype=object)
-    for ep in np.unique(episode):
-        idx = np.flatnonzero(episode == ep)
-        closing = action[idx, 3] > 0
-        since = np.cumsum(closing) * closing
-        phase[idx] = np.where(~closing, "approach", np.where(since <= GRASP_STEPS, "grasp", "lift"))
-    return phase
-
-
 def score(root: Path) -> dict:
     feats, d = load_columns(root)
     ann, lm = match_landmarks(feats)
@@ -126,7 +115,7 @@ def score(root: Path) -> dict:
     res: dict = {"overall": metrics(err, gt_vis, pred_vis), "points": {}, "phases": {}}
     for i, label in enumerate(ann.labels):
         res["points"][f"{label} ({ann.landmarks[i]})"] = metrics(err[:, i], gt_vis[:, i], pred_vis[:, i])
-    ph = phases(d["action"], d["episode_index"])
+    ph = episode_phases(d["action"], d["episode_index"])
     for name in ("approach", "grasp", "lift"):
         m = ph == name
         if m.any():

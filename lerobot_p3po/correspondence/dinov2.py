@@ -9,19 +9,19 @@ form the (D, H/14, W/14) feature map; points come back in the pixels of the imag
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
-from lerobot_p3po.backends.feature_matching import (
-    check_image,
-    from_pretrained,
+from lerobot_p3po.correspondence.features import (
     image_to_tensor,
     match_features,
     reference_of,
-    require,
     sample_features,
     work_size,
 )
+from lerobot_p3po.pretrained import check_image, from_pretrained, require
 
 MIN_SIDE = 448  # twice DINOv2's 224 training crop: 7 px feature cells on a 224 px frame
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -53,12 +53,25 @@ class DINOv2Featurizer:
         return tokens[-h * w :].T.reshape(-1, h, w).float()
 
 
-class DINOv2Correspondence:
-    """Correspondence(annotation, **DINOv2Options)(image) -> (K, 2) float pixels."""
+@dataclass
+class DINOv2Options:
+    """`--dinov2.*`."""
 
-    def __init__(self, annotation, model_id: str = "facebook/dinov2-base", device: str = "cpu"):
+    model_id: str = "facebook/dinov2-base"
+    """Hub id or local folder of a DINOv2 model (transformers)."""
+    device: str = "cpu"
+    """torch device of the model."""
+
+
+class DINOv2Correspondence:
+    """Correspondence(annotation, DINOv2Options)(image) -> (K, 2) float pixels."""
+
+    Options = DINOv2Options
+
+    def __init__(self, annotation, options: DINOv2Options | None = None):
+        o = options or DINOv2Options()
         ref_image, points = reference_of(annotation)
-        self.featurizer = DINOv2Featurizer(model_id, device)
+        self.featurizer = DINOv2Featurizer(o.model_id, o.device)
         self.reference_features = self.featurizer(ref_image)
         self.reference_vectors = sample_features(self.reference_features, points, ref_image.shape[:2])
 

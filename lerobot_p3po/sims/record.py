@@ -21,11 +21,10 @@ import numpy as np
 from lerobot.envs.configs import EnvConfig
 from tqdm import tqdm
 
-from lerobot_p3po.env import LANDMARK_NAMES, XarmEnv, XarmLiftEnv
-from lerobot_p3po.env.expert import run_expert_episode
 from lerobot_p3po.errors import P3POError, parse_flags
+from lerobot_p3po.sims.xarm import XarmEnv
 
-log = logging.getLogger("lerobot_p3po.record")
+log = logging.getLogger("lerobot_p3po.sims.record")
 RECORD_META = "meta/p3po_record.json"  # env settings and the seed of every recorded episode
 
 
@@ -46,7 +45,9 @@ class RecordConfig:
     max_failures: int = 20  # give up after this many failed expert attempts
 
 
-def dataset_features(env: XarmLiftEnv, use_videos: bool) -> dict:
+def dataset_features(env, use_videos: bool) -> dict:
+    from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES
+
     h, w = env.height, env.width
     cam = {
         "camera_intrinsics": env.intrinsics.round(6).tolist(),
@@ -115,6 +116,10 @@ def record(cfg: RecordConfig) -> Path:
         log.warning("removing %s left by an interrupted run", partial)
         shutil.rmtree(partial)
     partial.parent.mkdir(parents=True, exist_ok=True)
+
+    cfg.env.use_gl_backend()  # before MuJoCo is imported
+    from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
+    from lerobot_p3po.sims.xarm.expert import run_expert_episode
 
     env = XarmLiftEnv(**cfg.env.env_kwargs())
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, PolicyFeature
@@ -30,6 +31,7 @@ class XarmEnv(EnvConfig):
     num_distractors: int = 0  # other-coloured cubes on the table, apart from the cube
     distractor_rgba: list[list[float]] | None = None  # one [r, g, b, a] per distractor
     lift_height: float = 0.05  # success: cube bottom this far (m) above the table
+    mujoco_gl: str = "egl"  # MuJoCo's OpenGL backend (egl | osmesa | glfw), unless MUJOCO_GL is set
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(4,))}
     )
@@ -52,7 +54,16 @@ class XarmEnv(EnvConfig):
     @property
     def package_name(self) -> str:
         # Importing this module registers the gym id; LeRobot would otherwise import gym_xarm.
-        return "lerobot_p3po.env"
+        return "lerobot_p3po.sims.xarm"
+
+    def use_gl_backend(self) -> None:
+        """MuJoCo picks its OpenGL backend when it is imported: choose it before the sim is built, as
+        the process that renders (lerobot-eval, lerobot-p3po record). A MUJOCO_GL already set wins."""
+        os.environ.setdefault("MUJOCO_GL", self.mujoco_gl)
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False):
+        self.use_gl_backend()
+        return super().create_envs(n_envs, use_async_envs)
 
     @property
     def gym_id(self) -> str:

@@ -9,20 +9,34 @@ are accepted: a relative model predicts disparity, not metres. The prediction is
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from lerobot_p3po.backends.feature_matching import check_image, from_pretrained, require
 from lerobot_p3po.errors import P3POError
+from lerobot_p3po.pretrained import check_image, from_pretrained, require
+
+
+@dataclass
+class DepthAnythingOptions:
+    """`--depth_anything.*`."""
+
+    model_id: str = "depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf"
+    """Hub id or local folder of a METRIC Depth Anything model (transformers)."""
+    device: str = "cpu"
+    """torch device of the model."""
 
 
 class DepthAnythingDepth:
-    """DepthEstimator(**DepthAnythingOptions)(image) -> (H, W) float32 metric depth."""
+    """DepthEstimator(annotation, DepthAnythingOptions)(image) -> (H, W) float32 metric depth."""
 
-    def __init__(
-        self, model_id: str = "depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf", device: str = "cpu"
-    ):
+    Options = DepthAnythingOptions
+
+    def __init__(self, annotation=None, options: DepthAnythingOptions | None = None):
+        o = options or DepthAnythingOptions()
+        model_id, device = o.model_id, o.device
         require(("transformers",), "depth_anything", "depth")
         from transformers import AutoImageProcessor, AutoModelForDepthEstimation
 

@@ -15,7 +15,7 @@ frame (`Annotation.image` and its points).
               range of scales (a smaller/bigger object), best score wins, sub-pixel peak;
   points      keep their position relative to the object: p' = o' + s (p - o).
 
-The same object models and matcher are used by the `classical` tracker (classical_tracker.py).
+The object models (lerobot_p3po.imaging) are shared with the `classical` tracker.
 """
 
 from __future__ import annotations
@@ -26,139 +26,7 @@ import cv2
 import numpy as np
 
 from lerobot_p3po.errors import P3POError
-
-# Colour contrast (CIE Lab units) above which a pixel stands out from the local background.
-SALIENCY_LAB = 12.0
-# Colour distance (Lab) within which a pixel shares the colour of the pixels at the points.
-SEED_LAB = 25.0
-# An object whose mean chroma is below this is achromatic (grey, black, white): hue is noise.
-CHROMATIC_MIN = 10.0
-
-
-def to_lab(rgb: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8 RGB -> float32 Lab (L in 0-100)."""
-    return cv2.cvtColor(rgb.astype(np.float32) / 255.0, cv2.COLOR_RGB2LAB)
-
-
-def group_points(points: np.ndarray, image_size: tuple[int, int], object_ids=None) -> list[np.ndarray]:
-    """Splits the K points into objects: the annotation's object_ids when given, otherwise
-    single-linkage clusters of points closer than 8% of the image diagonal."""
-    k = len(points)
-    if object_ids is not None and len(object_ids) == k:
-        ids = np.asarray(object_ids)
-        return [np.flatnonzero(ids == i) for i in dict.fromkeys(ids.tolist())]
-    link = 0.08 * float(np.hypot(*image_size))
-    label = np.arange(k)
-    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
-    for _ in range(k):
-        for i in range(k):
-            for j in range(k):
-                if d[i, j] < link and label[j] != label[i]:
-                    a, b = sorted((label[i], label[j]))
-                    label[label == b] = a
-    return [np.flatnonzero(label == g) for g in dict.fromkeys(label.tolist())]
-
-
-def object_roi(points: np.ndarray, shape: tuple[int, int], margin_frac: float = 0.6, min_margin: int = 8):
-    """Integer box (x0, y0, x1, y1), exclusive end, around the points plus a margin."""
-    h, w = shape
-    lo, hi = points.min(0), points.max(0)
-    m = max(min_margin, int(np.ceil(margin_frac * float((hi - lo).max()))))
-    x0, y0 = int(np.floor(lo[0])) - m, int(np.floor(lo[1])) - m
-    x1, y1 = int(np.ceil(hi[0])) + m + 1, int(np.ceil(hi[1])) + m + 1
-    return max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-
-
-def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
-    """The object in an ROI: pixels that stand out from the ROI's border colour AND share the
-    colours found at the points (a different-coloured neighbour touching the object in the image
-    is left out), in connected regions that touch (within 3 px) one of the points."""
-    border = np.concatenate([lab_roi[0], lab_roi[-1], lab_roi[:, 0], lab_roi[:, -1]])
-    bg = np.median(border, axis=0)
-    fg = np.linalg.norm(lab_roi - bg, axis=-1) > SALIENCY_LAB
-    seeds = []
-    for u, v in points_roi:
-        ui, vi = int(round(u)), int(round(v))
-        win = (slice(max(vi - 2, 0), vi + 3), slice(max(ui - 2, 0), ui + 3))
-        seeds.append(lab_roi[win][fg[win]])
-    seeds = np.concatenate(seeds) if seeds else np.zeros((0, 3), np.float32)
-    if len(seeds):
-        seeds = seeds[:: max(1, len(seeds) // 64)]
-        d = np.linalg.norm(lab_roi[:, :, None, :] - seeds[None, None], axis=-1).min(-1)
-        fg &= d < SEED_LAB
-    n, comp = cv2.connectedComponents(fg.astype(np.uint8), connectivity=8)
-    keep = np.zeros(n, bool)
-    for u, v in points_roi:
-        ui, vi = int(round(u)), int(round(v))
-        win = comp[max(vi - 3, 0) : vi + 4, max(ui - 3, 0) : ui + 4]
-        keep[np.unique(win)] = True
-    keep[0] = False
-    mask = keep[comp]
-    if mask.sum() < 4:  # nothing salient: the whole ROI is the template
-        mask[:] = True
-    return mask
-
-
-@dataclass
-class ObjectModel:
-    """One group's appearance, learned from a frame where its points are known."""
-
-    index: np.ndarray  # which of the K points
-    box: tuple[int, int, int, int]  # ROI in the source frame
-    points_rel: np.ndarray  # (k, 2) points relative to the ROI's top-left
-    mask: np.ndarray  # (h, w) bool object pixels
-    hue_ab: np.ndarray | None  # mean (a, b) direction of a chromatic object, None if achromatic
-    chroma: float
-    template: np.ndarray  # (h, w, C) float32 channels
-
-    @property
-    def size(self) -> tuple[int, int]:
-        x0, y0, x1, y1 = self.box
-        return x1 - x0, y1 - y0
-
-
-def channels(lab: np.ndarray, hue_ab: np.ndarray | None, chroma_ref: float) -> np.ndarray:
-    """(H, W, C) matching channels: lightness, chroma magnitude, and (chromatic objects only) the
-    likelihood of the reference hue."""
-    ab = lab[..., 1:]
-    c = np.linalg.norm(ab, axis=-1)
-    out = [lab[..., 0], c]
-    if hue_ab is not None:
-        cos = (ab @ hue_ab) / np.maximum(c, 1e-3)
-        like = np.clip(cos, 0.0, 1.0) ** 4 * np.minimum(c / max(chroma_ref, 1e-3), 1.0)
-        out.append(like * 100.0)
-    return np.stack(out, axis=-1).astype(np.float32)
-
-
-def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray) -> ObjectModel:
-    pts = points[index]
-    h, w = lab.shape[:2]
-    x0, y0, x1, y1 = object_roi(pts, (h, w))
-    mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32))
-    # Grow the ROI to the whole salient object (at most twice the points' box each way), so the
-    # template holds the object's silhouette, not only the neighbourhood of the points.
-    bx0, by0, bx1, by1 = x0, y0, x1, y1
-    ext = max(x1 - x0, y1 - y0)
-    for _ in range(4):
-        ys, xs = np.nonzero(mask)
-        if not len(xs) or mask.all():
-            break
-        nx0 = max(min(x0 + xs.min() - 3, bx0), bx0 - ext // 2, 0)
-        ny0 = max(min(y0 + ys.min() - 3, by0), by0 - ext // 2, 0)
-        nx1 = min(max(x0 + xs.max() + 4, bx1), bx1 + ext // 2, w)
-        ny1 = min(max(y0 + ys.max() + 4, by1), by1 + ext // 2, h)
-        if (nx0, ny0, nx1, ny1) == (x0, y0, x1, y1):
-            break
-        x0, y0, x1, y1 = int(nx0), int(ny0), int(nx1), int(ny1)
-        mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32))
-    roi = lab[y0:y1, x0:x1]
-    rel = pts - np.array([x0, y0], np.float32)
-    ab = roi[..., 1:][mask]
-    mean_ab = ab.mean(0)
-    chroma = float(np.linalg.norm(ab, axis=-1).mean())
-    hue = mean_ab / np.linalg.norm(mean_ab) if chroma >= CHROMATIC_MIN and np.linalg.norm(mean_ab) > 1e-3 else None
-    tmpl = channels(roi, hue, chroma)
-    return ObjectModel(index, (x0, y0, x1, y1), rel, mask, hue, chroma, tmpl)
+from lerobot_p3po.imaging import ObjectModel, build_model, channels, group_points, to_lab
 
 
 def _subpixel(r: np.ndarray, y: int, x: int) -> tuple[float, float]:
@@ -313,26 +181,30 @@ def place_points(model: ObjectModel, x0: float, y0: float, scale: float) -> np.n
     return (model.points_rel + 0.5) * scale - 0.5 + np.array([x0, y0], np.float32)
 
 
-def check_options(opts: dict, other: str) -> None:
-    """Options meant for the other classical backend are ignored; anything else is an error."""
-    import importlib
-    import inspect
+@dataclass
+class ClassicalCorrespondenceOptions:
+    """Settings of the weight-free correspondence (tuned on renders of the xArm scene, DESIGN §7)."""
 
-    module, cls = other.split(":")
-    known = set(inspect.signature(getattr(importlib.import_module(module), cls).__init__).parameters)
-    unknown = sorted(set(opts) - known)
-    if unknown:
-        raise P3POError(f"unknown classical backend option(s) {unknown}: see `lerobot-p3po propagate --help`")
+    min_scale: float = 0.7
+    """Smallest object scale searched against the reference (a farther or smaller instance)."""
+    max_scale: float = 1.4
+    """Largest object scale searched (a nearer or bigger instance)."""
+    num_scales: int = 15
+    """Scales searched between the two, geometrically spaced (~5% apart)."""
+    hue_min_score: float = 0.6
+    """Coarse search by the reference hue is trusted above this NCC; below it the object's colour
+    changed and the search falls back to colourfulness alone."""
+    refine_max_px: float = 4.0
+    """A point's own patch may move it at most this far from the object-level placement."""
 
 
 class ClassicalCorrespondence:
     """Annotation -> the same points on a new scene's frame (see the module docstring)."""
 
-    def __init__(
-        self, annotation, min_scale: float = 0.7, max_scale: float = 1.4, num_scales: int = 15, **tracker_opts
-    ):
-        # `--correspondence=classical --tracker=classical` share one options entry ("classical").
-        check_options(tracker_opts, "lerobot_p3po.backends.classical_tracker:ClassicalTracker")
+    Options = ClassicalCorrespondenceOptions
+
+    def __init__(self, annotation, options: ClassicalCorrespondenceOptions | None = None):
+        o = self.options = options or ClassicalCorrespondenceOptions()
         if annotation.image is None:
             raise P3POError("the classical correspondence needs the annotation's reference image")
         ref = annotation.image
@@ -344,11 +216,7 @@ class ClassicalCorrespondence:
             build_model(lab, pts, idx)
             for idx in group_points(pts, self.image_size, getattr(annotation, "object_ids", None))
         ]
-        self.scales = np.geomspace(min_scale, max_scale, num_scales)
-        self.hue_min_score = 0.6
-        self.refine = True
-        self.refine_max_px = 4.0
-        self.fine_weights = (1.0, 1.0, 1.0)
+        self.scales = np.geomspace(o.min_scale, o.max_scale, o.num_scales)
         self.last_scores: list[float] = []
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
@@ -360,9 +228,9 @@ class ClassicalCorrespondence:
             if m.hue_ab is not None:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
                 x, y, s, sc = match_model(m, ch, None, self.scales, (0.0, 0.0, 1.0))
-                if sc < self.hue_min_score:
+                if sc < self.options.hue_min_score:
                     x, y, s, sc = match_model(m, ch, None, self.scales, (0.0, 1.0, 0.0))
-                weights = self.fine_weights
+                weights = (1.0, 1.0, 1.0)  # lightness, chroma, hue
             else:
                 weights = (1.0, 0.0)
                 x, y, s, _ = match_model(m, ch, None, self.scales, weights)
@@ -372,10 +240,9 @@ class ClassicalCorrespondence:
             if np.isfinite(score):
                 x, y, s = x2, y2, s2
             pred = place_points(m, x, y, s)
-            if self.refine:
-                ref, rs = refine_points(m, ch, pred, s, weights)
-                ok = np.isfinite(rs) & (np.linalg.norm(ref - pred, axis=1) <= self.refine_max_px)
-                pred[ok] = ref[ok]
+            ref, rs = refine_points(m, ch, pred, s, weights)
+            ok = np.isfinite(rs) & (np.linalg.norm(ref - pred, axis=1) <= self.options.refine_max_px)
+            pred[ok] = ref[ok]
             self.last_scores.append(score)
             out[m.index] = pred
         h, w = image.shape[:2]

@@ -27,14 +27,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from lerobot_p3po.backends.classical_correspondence import (
-    build_model,
-    channels,
-    check_options,
-    group_points,
-    to_lab,
-)
 from lerobot_p3po.errors import P3POError
+from lerobot_p3po.imaging import build_model, channels, group_points, to_lab
 
 
 @dataclass
@@ -113,10 +107,11 @@ def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sig
 class _Object:
     """Tracking state of one group of points."""
 
-    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, chromatic_weights=(1.0, 1.0, 1.0)):
+    def __init__(self, lab, pts, index, point_radius: int, max_samples: int):
         m = build_model(lab, pts, index)
         self.index, self.hue_ab, self.chroma = m.index, m.hue_ab, m.chroma
-        self.ch_weights = chromatic_weights if m.hue_ab is not None else (1.0, 0.0)
+        # lightness, chroma and (chromatic objects only) hue, equally weighted
+        self.ch_weights = (1.0, 1.0, 1.0) if m.hue_ab is not None else (1.0, 0.0)
         x0, y0, x1, y1 = m.box
         self.size = (x1 - x0, y1 - y0)
         # Object template: the silhouette plus a 1 px rim (its edge is what pins it down).
@@ -141,34 +136,47 @@ class _Object:
         self.init_score = None
 
 
+@dataclass
+class ClassicalTrackerOptions:
+    """Settings of the weight-free tracker (tuned on renders of the xArm scene at 15 fps, DESIGN §7)."""
+
+    search_px: int = 3
+    """Object search window, +- px around the last placement (objects move ~1 px a frame here)."""
+    scale_step: float = 0.015
+    """Relative scale change tried per look (apparent size changes slowly as things approach)."""
+    scale_every: int = 2
+    """Frames between two looks at other scales."""
+    scale_margin: float = 0.005
+    """Another scale must beat the current one by this score (no scale drift under occlusion)."""
+    refine_px: int = 3
+    """Point refinement window, +- px around the object-level prediction."""
+    point_radius: int = 6
+    """Half size (px) of each point's own patch."""
+    refine_score: float = 0.55
+    """A point's patch NCC (per channel) above which the refined position is taken."""
+    visible_score: float = 0.15
+    """A point's patch NCC (per channel) below which it is flagged not visible (something covers it)."""
+    lost_score: float = 0.25
+    """An object whose score falls below this share of its first score is lost: held, points hidden."""
+    max_samples: int = 400
+    """Template samples per object (sparse sampling of its silhouette keeps a frame under ~4 ms)."""
+    robust_sigma: float | None = 5.0
+    """Welsch scale (Lab units) of the robust term (share of the template still seen); None: NCC only."""
+
+
 class ClassicalTracker:
-    def __init__(
-        self,
-        annotation,
-        search_px: int = 3,
-        scale_step: float = 0.015,
-        refine_px: int = 3,
-        point_radius: int = 6,
-        refine_score: float = 0.55,
-        visible_score: float = 0.15,
-        lost_score: float = 0.25,
-        max_samples: int = 400,
-        chromatic_weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
-        robust_sigma: float | None = 5.0,
-        scale_margin: float = 0.005,
-        scale_every: int = 2,
-        **correspondence_opts,
-    ):
-        check_options(correspondence_opts, "lerobot_p3po.backends.classical_correspondence:ClassicalCorrespondence")
+    Options = ClassicalTrackerOptions
+
+    def __init__(self, annotation, options: ClassicalTrackerOptions | None = None):
+        self.options = o = options or ClassicalTrackerOptions()
         self.groups = group_points(
             annotation.points_array, tuple(annotation.image_size), getattr(annotation, "object_ids", None)
         )
         self.num_points = annotation.num_points
-        self.search_px, self.scale_step, self.refine_px = search_px, scale_step, refine_px
-        self.point_radius, self.max_samples = point_radius, max_samples
-        self.chromatic_weights = tuple(chromatic_weights)
-        self.robust_sigma, self.scale_margin, self.scale_every = robust_sigma, scale_margin, max(1, scale_every)
-        self.refine_score, self.visible_score, self.lost_score = refine_score, visible_score, lost_score
+        self.search_px, self.scale_step, self.refine_px = o.search_px, o.scale_step, o.refine_px
+        self.point_radius, self.max_samples = o.point_radius, o.max_samples
+        self.robust_sigma, self.scale_margin, self.scale_every = o.robust_sigma, o.scale_margin, max(1, o.scale_every)
+        self.refine_score, self.visible_score, self.lost_score = o.refine_score, o.visible_score, o.lost_score
         self._objects: list[_Object] = []
 
     def init(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -176,7 +184,7 @@ class ClassicalTracker:
         if len(pts) != self.num_points:
             raise P3POError(f"tracker built for {self.num_points} points got {len(pts)}")
         lab = to_lab(image)
-        self._objects = [_Object(lab, pts, idx, self.point_radius, self.max_samples, self.chromatic_weights)
+        self._objects = [_Object(lab, pts, idx, self.point_radius, self.max_samples)
                          for idx in self.groups]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)

@@ -37,10 +37,10 @@ import cv2
 import draccus
 import numpy as np
 
-from lerobot_p3po.annotation import Annotation, AnnotationError
+from lerobot_p3po.annotation.format import Annotation, AnnotationError
 from lerobot_p3po.errors import P3POError
 
-log = logging.getLogger("lerobot_p3po.annotate")
+log = logging.getLogger("lerobot_p3po.annotation.page")
 LANDMARKS_KEY = "observation.landmarks_px"
 VISIBLE_KEY = "observation.landmarks_visible"
 WEB_FILES = {  # what the page server may send: name -> content type
@@ -262,7 +262,7 @@ def report(ann: Annotation, path: Path) -> None:
 
 
 def web_file(name: str) -> bytes:
-    return resources.files("lerobot_p3po").joinpath("web", name).read_bytes()
+    return resources.files("lerobot_p3po.annotation").joinpath("web", name).read_bytes()
 
 
 class AnnotationServer:

@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from lerobot_p3po import geometry
-from lerobot_p3po.env.scene import (
+from lerobot_p3po.sims.xarm.scene import (
     CUBE_DEFAULT_XY,
     GRIPPER_DEFAULT_POS,
     TABLE_TOP_Z,

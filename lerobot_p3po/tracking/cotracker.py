@@ -25,13 +25,14 @@ from __future__ import annotations
 import copy
 import os
 from collections import deque
+from dataclasses import dataclass
 from urllib.error import URLError
 
 import numpy as np
 import torch
 
-from lerobot_p3po.backends.feature_matching import check_image
 from lerobot_p3po.errors import P3POError
+from lerobot_p3po.pretrained import check_image
 
 
 def support_grid(size: int, height: int, width: int) -> np.ndarray:
@@ -62,18 +63,31 @@ def load_hub_model(repo: str, model: str):
         ) from None
 
 
-class CoTrackerOnline:
-    """Tracker(annotation, **CoTrackerOptions): .init(image, points) -> visible, .track(image) -> (points, visible)."""
+@dataclass
+class CoTrackerOptions:
+    """`--cotracker.*`: the official P3-PO code's settings (DESIGN §6)."""
 
-    def __init__(
-        self,
-        annotation=None,
-        repo: str = "facebookresearch/co-tracker",
-        model: str = "cotracker3_online",
-        grid_size: int = 6,
-        visibility_threshold: float = 0.6,
-        device: str = "cpu",
-    ):
+    repo: str = "facebookresearch/co-tracker"
+    """torch.hub repo, or a local clone of it (loaded with source=local)."""
+    model: str = "cotracker3_online"
+    """The hub entry point."""
+    grid_size: int = 6
+    """Support grid (grid_size x grid_size) tracked around the points (official: 6x6)."""
+    visibility_threshold: float = 0.6
+    """A point is visible where the model's visibility exceeds this."""
+    device: str = "cpu"
+    """torch device of the model."""
+
+
+class CoTrackerOnline:
+    """Tracker(annotation, CoTrackerOptions): .init(image, points) -> visible, .track(image) -> (points, visible)."""
+
+    Options = CoTrackerOptions
+
+    def __init__(self, annotation=None, options: CoTrackerOptions | None = None):
+        o = options or CoTrackerOptions()
+        repo, model, grid_size, visibility_threshold, device = (
+            o.repo, o.model, o.grid_size, o.visibility_threshold, o.device)
         self.device = torch.device(device)
         self.model = load_hub_model(repo, model).to(self.device).eval()
         self.step = int(getattr(self.model, "step", 8))
@@ -81,6 +95,8 @@ class CoTrackerOnline:
         self.visibility_threshold = float(visibility_threshold)
         self._frames: deque = deque(maxlen=2 * self.step)
         self._num_points = 0
+        # Points are tracked one by one; for lifting they move as one group.
+        self.groups = [np.arange(annotation.num_points)] if annotation is not None else []
         self._num_frames = 0  # frames seen since init, the init frame included
         self._window_start = 0  # the model's online index: first frame of its current window
 
@@ -110,6 +126,7 @@ class CoTrackerOnline:
         h, w = image.shape[:2]
         pts = np.asarray(points, np.float32).reshape(-1, 2)
         self._num_points = len(pts)
+        self.groups = [np.arange(len(pts))]
         queries = np.concatenate([pts, support_grid(self.grid_size, h, w)])
         queries = torch.from_numpy(np.concatenate([np.zeros((len(queries), 1), np.float32), queries], 1))
         self._frames.clear()

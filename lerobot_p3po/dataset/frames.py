@@ -1,0 +1,75 @@
+"""Decoding the frames of one episode of a LeRobotDataset: the one place P3-PO reads pixels and
+depth from a dataset (annotate, propagate and visualize all come here).
+
+Videos are decoded in one pass per stream with LeRobot's own decoder; native depth maps
+(`is_depth_map`) are dequantised with LeRobot's depth codec to metres; image columns are read as
+stored.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def episode_bounds(ds, episode: int) -> tuple[int, int]:
+    """Absolute [from, to) row range of an episode."""
+    row = ds.meta.episodes[episode]
+    return int(row["dataset_from_index"]), int(row["dataset_to_index"])
+
+
+def _relative(ds, rows: list[int]) -> list[int]:
+    """Absolute row indices -> indices into a (possibly episode-filtered) dataset."""
+    to_rel = ds.absolute_to_relative_idx
+    return rows if to_rel is None else [to_rel[i] for i in rows]
+
+
+def _timestamps(ds, rows: list[int]) -> list[float]:
+    return [float(t) for t in np.asarray(ds.hf_dataset.select(_relative(ds, rows)).with_format("numpy")["timestamp"])]
+
+
+def _decode(ds, episode: int, key: str, rows: list[int], is_depth: bool):
+    from lerobot.datasets.video_utils import decode_video_frames
+
+    t0 = ds.meta.episodes[episode][f"videos/{key}/from_timestamp"]
+    path = ds.root / ds.meta.get_video_file_path(episode, key)
+    return decode_video_frames(path, [t0 + t for t in _timestamps(ds, rows)], ds.tolerance_s,
+                               getattr(ds, "_video_backend", None), return_uint8=not is_depth, is_depth=is_depth)
+
+
+def _to_uint8_hwc(a) -> np.ndarray:
+    a = a.numpy() if isinstance(a, torch.Tensor) else np.asarray(a)
+    if a.ndim == 4 and a.shape[1] in (1, 3):
+        a = a.transpose(0, 2, 3, 1)
+    if a.dtype != np.uint8:
+        a = (a * 255).round().clip(0, 255).astype(np.uint8)
+    return np.ascontiguousarray(a[..., :3])
+
+
+def episode_frames(ds, episode: int, camera: str, depth_key: str | None = None,
+                   frames: list[int] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """RGB (T, H, W, 3) uint8 and depth (T, H, W) float32 metres (None without `depth_key`) of an
+    episode's frames (all of them, or the given frame indices)."""
+    lo, hi = episode_bounds(ds, episode)
+    rows = list(range(lo, hi)) if frames is None else [lo + int(f) for f in frames]
+    meta = ds.meta
+    if camera in meta.video_keys:
+        rgb = _to_uint8_hwc(_decode(ds, episode, camera, rows, False))
+    else:
+        rgb = _to_uint8_hwc(torch.stack([ds[i][camera] for i in _relative(ds, rows)]))
+    if depth_key is None:
+        return rgb, None
+    if depth_key in meta.video_keys:
+        from lerobot.configs.video import DepthEncoderConfig
+        from lerobot.datasets.depth_utils import dequantize_depth
+
+        enc = DepthEncoderConfig.from_video_info(meta.features[depth_key].get("info"))
+        d = dequantize_depth(_decode(ds, episode, depth_key, rows, True), depth_min=enc.depth_min,
+                             depth_max=enc.depth_max, shift=enc.shift, use_log=enc.use_log, output_unit="m")
+        d = d.numpy() if isinstance(d, torch.Tensor) else np.asarray(d)
+    else:
+        d = np.stack([np.asarray(ds[i][depth_key], np.float32) for i in _relative(ds, rows)])
+        unit = (meta.features[depth_key].get("info") or {}).get("depth_unit", "m")
+        if unit == "mm" or ds.depth_output_unit == "mm":
+            d = d / 1000.0
+    return rgb, d.reshape(len(rgb), *rgb.shape[1:3]).astype(np.float32)

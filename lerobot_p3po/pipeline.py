@@ -1,0 +1,118 @@
+"""The online keypoint pipeline (paper §IV-A), shared by the dataset processor and the policy.
+
+Per episode: the first frame goes through semantic correspondence (annotation -> this scene),
+every later frame through the point tracker, one frame per step, as at deployment. Each frame's
+2D points are lifted to 3D with depth and the camera intrinsics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.correspondence import BACKENDS as CORRESPONDENCE
+from lerobot_p3po.correspondence import make_correspondence
+from lerobot_p3po.depth import SOURCES as DEPTH_SOURCES
+from lerobot_p3po.depth import make_depth
+from lerobot_p3po.errors import P3POError
+from lerobot_p3po.lifting import PointLifter
+from lerobot_p3po.tracking import BACKENDS as TRACKERS
+from lerobot_p3po.tracking import make_tracker
+
+
+@dataclass
+class KeypointFrame:
+    points_2d: np.ndarray  # (K, 2) float32 pixels (u, v)
+    points_3d: np.ndarray  # (K, 3) float32 metres, camera frame (or world frame, see `frame`)
+    visible: np.ndarray  # (K,) bool
+
+
+@dataclass
+class PipelineSettings:
+    """Backend choices; saved in datasets' meta and in policy checkpoints."""
+
+    correspondence: str = "classical"  # classical | dift | dinov2
+    tracker: str = "classical"  # classical | cotracker
+    depth: str = "dataset"  # dataset (camera depth) | depth_anything | none (2D only: z = 0)
+    frame: str = "camera"  # camera | world (needs extrinsics)
+    depth_window: int = 2  # lifting reads the median depth of the point's surface in a (2w+1)^2 window
+    # With depth, a point is occluded when its 3x3 window is (to its 75th percentile) this much
+    # nearer than the depth predicted for it (each point's depth is carried from frame to frame).
+    occlusion_depth_m: float = 0.01
+    # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
+    options: dict = field(default_factory=dict)
+
+    def validate(self) -> PipelineSettings:
+        for what, value, known in (
+            ("correspondence", self.correspondence, CORRESPONDENCE),
+            ("tracker", self.tracker, TRACKERS),
+            ("depth", self.depth, DEPTH_SOURCES),
+        ):
+            if value not in known:
+                raise P3POError(f"unknown --{what}={value}: use one of {', '.join(known)}")
+        if self.frame not in ("camera", "world"):
+            raise P3POError(f"unknown frame '{self.frame}': use camera or world")
+        unknown = sorted(set(self.options) - {"correspondence", "tracker", "depth"})
+        if unknown:
+            raise P3POError(f"unknown pipeline option stage(s) {unknown}: use correspondence, tracker or depth")
+        return self
+
+
+class KeypointPipeline:
+    """Correspondence on an episode's first frame, tracking after it, lifting on every frame.
+
+    Call `reset()` at every new episode, then the pipeline on each frame in order.
+    """
+
+    def __init__(self, annotation: Annotation, settings: PipelineSettings | None = None):
+        self.annotation = annotation.validate()
+        if annotation.image is None:
+            raise P3POError("the annotation has no reference image: re-save it with `lerobot-p3po annotate`")
+        s = self.settings = (settings or PipelineSettings()).validate()
+        opts = s.options
+        self.correspondence = make_correspondence(s.correspondence, annotation, opts.get("correspondence"))
+        self.tracker = make_tracker(s.tracker, annotation, opts.get("tracker"))
+        estimated = s.depth not in ("dataset", "none")
+        self.depth_model = make_depth(s.depth, annotation, opts.get("depth")) if estimated else None
+        self.lifter = PointLifter(self.tracker.groups, s.depth_window, s.occlusion_depth_m)
+        self._first = True
+
+    @property
+    def num_points(self) -> int:
+        return self.annotation.num_points
+
+    def reset(self) -> None:
+        self._first = True
+        self.lifter.reset()
+
+    def __call__(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray | None,
+        intrinsics: np.ndarray | None,
+        world_from_camera: np.ndarray | None = None,
+    ) -> KeypointFrame:
+        """One frame: correspondence (the episode's first) or tracking, then lifting with `depth`
+        (z-depth in metres; the camera's, for --depth=dataset) unless --depth=none (z = 0)."""
+        if self._first:
+            self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
+            pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
+            vis = self.tracker.init(rgb, pts)
+            self._first = False
+        else:
+            pts, vis = self.tracker.track(rgb)
+        pts = np.asarray(pts, dtype=np.float32).reshape(-1, 2)
+        vis = np.asarray(vis, dtype=bool).reshape(-1)
+        s = self.settings
+        if s.depth == "none":  # 2D keypoints: (u, v, 0)
+            return KeypointFrame(pts, np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1), vis)
+        if s.depth == "dataset" and depth is None:
+            raise P3POError("--depth=dataset but there is no depth image: use --depth=depth_anything or none")
+        if self.depth_model is not None:
+            depth = self.depth_model(rgb)
+        if s.frame == "world" and world_from_camera is None:
+            raise P3POError("frame=world needs camera extrinsics: record them or use frame=camera")
+        p3, vis = self.lifter(rgb, pts, vis, depth, intrinsics, world_from_camera if s.frame == "world" else None)
+        return KeypointFrame(pts, p3, vis)
