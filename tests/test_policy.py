@@ -5,10 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,9 +21,7 @@ from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.errors import P3POError
 from lerobot_p3po.pipeline import PipelineSettings
 
-K, A = 4, 4
-BIN = Path(sys.executable).parent
-LANDMARKS = ["cube_top_center", "cube_top_corner_pp", "left_fingertip", "right_fingertip"]
+from helpers import A, BIN, K, LANDMARKS, landmark_annotation, make_keypoint_dataset, run_ok
 
 
 def small_config(**kw) -> P3POConfig:
@@ -40,6 +34,7 @@ def small_config(**kw) -> P3POConfig:
         "head_hidden_dim": 32,
         "n_obs_steps": 4,
         "chunk_size": 3,
+        "history_stride": 1,
         "input_features": {
             OBS_KEYPOINTS: PolicyFeature(FeatureType.STATE, (K * 3,)),
             "observation.state": PolicyFeature(FeatureType.STATE, (4,)),
@@ -65,8 +60,10 @@ def test_registered_and_found_by_lerobot():
     assert get_policy_class("p3po") is P3POPolicy
     cfg = small_config()
     assert cfg.type == "p3po"
-    assert cfg.observation_delta_indices == [-3, -2, -1, 0]
-    assert cfg.action_delta_indices == [-3, -2, -1, 0, 1, 2]
+    # LeRobot hands one row per sample; the policy reads its history itself (test_training_data.py).
+    assert cfg.observation_delta_indices is None and cfg.action_delta_indices is None
+    assert cfg.observation_offsets == [-3, -2, -1, 0]
+    assert cfg.action_offsets == [-3, -2, -1, 0, 1, 2]
     assert (
         "observation.state" not in P3POPolicy(cfg).config.input_features
     )  # proprioception is off by default
@@ -138,12 +135,12 @@ def test_keypoint_noise_is_a_persistent_training_offset():
 
 
 def test_history_stride_targets_and_deployment():
-    """history_stride=2: history positions are 2 frames apart in the dataset queries, the targets
+    """history_stride=2: history positions are 2 frames apart in the history read, the targets
     and the deployed history alike."""
     torch.manual_seed(0)
     cfg = small_config(history_stride=2)
-    assert cfg.observation_delta_indices == [-6, -4, -2, 0]
-    assert cfg.action_delta_indices == list(range(-6, 3))  # every frame from the oldest to newest + chunk
+    assert cfg.observation_offsets == [-6, -4, -2, 0]
+    assert cfg.action_offsets == list(range(-6, 3))  # every frame from the oldest to newest + chunk
     policy = P3POPolicy(cfg).eval()
     g = torch.Generator().manual_seed(1)
     batch = {OBS_KEYPOINTS: torch.randn(2, 4, K * 3, generator=g), "action": torch.randn(2, 9, A, generator=g),
@@ -282,10 +279,11 @@ def test_save_load_round_trip(tmp_path):
     )
     cfg = small_config(
         annotation=ann.to_dict(with_image=True),
-        pipeline=dataclasses.asdict(PipelineSettings(options={"classical": {"window": 3}})),
+        pipeline=dataclasses.asdict(PipelineSettings(options={"tracker": {"search_px": 4}})),
     )
     stats = {
-        OBS_KEYPOINTS: {"mean": np.arange(K * 3, dtype=np.float32), "std": np.full(K * 3, 2.0, np.float32)}
+        OBS_KEYPOINTS: {"mean": np.arange(K * 3, dtype=np.float32), "std": np.full(K * 3, 2.0, np.float32)},
+        "action": {"mean": np.full(A, 0.5, np.float32), "std": np.full(A, 3.0, np.float32)},
     }
     policy = P3POPolicy(cfg, dataset_stats=stats).eval()
     policy.save_pretrained(tmp_path)
@@ -293,65 +291,12 @@ def test_save_load_round_trip(tmp_path):
     assert loaded.config.annotation == cfg.annotation and loaded.config.pipeline == cfg.pipeline
     assert Annotation.from_dict(loaded.config.annotation).image.mean() == 7
     assert torch.equal(loaded.kp_mean, torch.arange(K * 3, dtype=torch.float32))
+    assert torch.equal(loaded.action_std, torch.full((A,), 3.0))
     for f in [torch.randn(1, K * 3) for _ in range(4)]:
         assert torch.equal(policy.select_action({OBS_KEYPOINTS: f}), loaded.select_action({OBS_KEYPOINTS: f}))
 
 
 # ---- the real entry points on a tiny dataset ------------------------------------------------------
-def landmark_annotation() -> Annotation:
-    from lerobot_p3po.sims.xarm import LANDMARK_NAMES, XarmLiftEnv
-
-    env = XarmLiftEnv(observation_height=224, observation_width=224)
-    try:
-        obs, _ = env.reset(seed=0)
-    finally:
-        env.close()
-    px = obs["landmarks_px"].reshape(-1, 2)[[LANDMARK_NAMES.index(n) for n in LANDMARKS]]
-    return Annotation(
-        points=px.tolist(), labels=LANDMARKS, image_size=[224, 224], landmarks=LANDMARKS, image=obs["pixels"]
-    ).validate()
-
-
-def make_keypoint_dataset(
-    root: Path, annotation: Annotation, episodes: int = 3, length: int = 12
-) -> LeRobotDataset:
-    labels = annotation.labels
-    info = {
-        "p3po_annotation": annotation.to_dict(with_image=True),
-        "p3po_pipeline": dataclasses.asdict(PipelineSettings()),
-    }
-    features = {
-        OBS_KEYPOINTS: {
-            "dtype": "float32",
-            "shape": (K * 3,),
-            "info": info,
-            "names": [f"{lb}.{c}" for lb in labels for c in "xyz"],
-        },
-        "observation.keypoints_2d": {"dtype": "float32", "shape": (K * 2,), "names": None},
-        "observation.keypoints_visible": {"dtype": "float32", "shape": (K,), "names": None},
-        "observation.state": {"dtype": "float32", "shape": (4,), "names": None},
-        "action": {"dtype": "float32", "shape": (A,), "names": None},
-    }
-    ds = LeRobotDataset.create("local/xarm_lift_kp", fps=15, features=features, root=root, use_videos=False)
-    rng = np.random.default_rng(0)
-    for _ in range(episodes):
-        start = rng.normal(0.5, 0.1, K * 3).astype(np.float32)
-        for t in range(length):
-            ds.add_frame(
-                {
-                    OBS_KEYPOINTS: start + 0.01 * t,
-                    "observation.keypoints_2d": rng.uniform(0, 224, K * 2).astype(np.float32),
-                    "observation.keypoints_visible": np.ones(K, np.float32),
-                    "observation.state": rng.normal(size=4).astype(np.float32),
-                    "action": np.tanh(start[:A] + 0.1 * t).astype(np.float32),
-                    "task": "Lift the cube.",
-                }
-            )
-        ds.save_episode()
-    ds.finalize()
-    return ds
-
-
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A real lerobot-train run of p3po (20 steps) on a tiny on-disk keypoint dataset."""
@@ -375,9 +320,7 @@ def trained(tmp_path_factory):
         "--policy.dim_model=64",
         f"--output_dir={out}",
     ]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170, check=False)
-    assert r.returncode == 0, r.stderr[-3000:]
+    run_ok(cmd, timeout=170)
     return tmp, out / "checkpoints" / "last" / "pretrained_model", ann
 
 
@@ -399,12 +342,15 @@ def test_lerobot_train_checkpoint_reloads(trained):
     ds = LeRobotDataset(
         "local/xarm_lift_kp",
         root=tmp / "data",
-        delta_timestamps={OBS_KEYPOINTS: [i / 15 for i in policy.config.observation_delta_indices]},
+        delta_timestamps={OBS_KEYPOINTS: [i / 15 for i in policy.config.observation_offsets]},
     )
     item = ds[12 + 9]  # episode 1, frame 9: a full history inside the episode
     batch = pre({k: v[None] if isinstance(v, torch.Tensor) else v for k, v in item.items()})
     assert torch.equal(batch[OBS_KEYPOINTS][0], item[OBS_KEYPOINTS])  # not normalised by the processor
-    want = policy.model(policy.point_features(batch[OBS_KEYPOINTS]))[:, -1]
+    # The model predicts normalised actions; the chunk it hands out is in the data's units.
+    want = policy.model(policy.point_features(batch[OBS_KEYPOINTS]))[:, -1] * (policy.action_std + 1e-8)
+    want = want + policy.action_mean
+    assert not torch.allclose(policy.action_std, torch.ones(A))  # the dataset's statistics, not defaults
     policy.reset()
     for t in range(10):
         got = policy.predict_action_chunk({OBS_KEYPOINTS: ds.hf_dataset[12 + t][OBS_KEYPOINTS][None]})
@@ -435,9 +381,7 @@ def test_lerobot_eval_with_landmarks(trained):
         "--env.episode_length=30",
         f"--output_dir={tmp / 'eval'}",
     ]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170, check=False)
-    assert r.returncode == 0, r.stderr[-3000:]
+    run_ok(cmd, timeout=170)
     info = json.loads((tmp / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
 
@@ -465,12 +409,12 @@ def test_landmark_oracle_reads_ground_truth():
     finally:
         env.close()
     batch = preprocess_observation({k: np.stack([o[k] for o in obs]) for k in obs[0]})
-    got = policy.online_keypoints(batch).reshape(2, K, 3).numpy()
+    got = policy.keypoint_source()(batch).reshape(2, K, 3).numpy()
     assert np.abs(truth[0] - truth[1]).max() > 0.005  # the two scenes differ
     for i in range(2):  # hidden points too: the oracle does not go through the depth map
         np.testing.assert_allclose(got[i], truth[i], atol=1e-5)
     world = P3POPolicy(dataclasses.replace(cfg, pipeline={**cfg.pipeline, "frame": "world"})).eval()
-    got_w = world.online_keypoints(batch).reshape(2, K, 3).numpy()
+    got_w = world.keypoint_source()(batch).reshape(2, K, 3).numpy()
     t = batch["observation.camera_extrinsics"][0].reshape(4, 4).numpy()
     np.testing.assert_allclose(got_w[0], truth[0] @ t[:3, :3].T + t[:3, 3], atol=1e-4)
     assert policy.select_action(batch).shape == (2, A)
