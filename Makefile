@@ -14,6 +14,7 @@ demo: setup
 	$(PY) examples/demo.py --output_dir=$(DEMO_DIR)
 
 test: setup
+	.venv/bin/ruff check .
 	$(PY) -m pytest -q tests
 
 lint: setup

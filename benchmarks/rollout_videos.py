@@ -23,12 +23,13 @@ from lerobot.policies.factory import make_pre_post_processors
 
 import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm)
 from lerobot_p3po.sims.xarm import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.pipeline import KeypointPipeline
 from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy
 from lerobot_p3po.visualize import draw, write_mp4
 
 
 class Recording:
-    """Wraps the policy's keypoint pipeline to keep the last frame's 2D points and flags."""
+    """Wraps a keypoint pipeline to keep the last frame's 2D points and flags."""
 
     def __init__(self, inner):
         self.inner, self.last = inner, None
@@ -43,16 +44,17 @@ class Recording:
 
 def rollout(policy, pre, post, env: XarmLiftEnv, seed: int, max_steps: int = 250) -> tuple[bool, list]:
     policy.reset()
-    policy._trackers = [Recording(t) for t in policy._make_trackers(1)]
-    labels = policy._annotation().labels
-    idx = [LANDMARK_NAMES.index(n) for n in (policy._annotation().landmarks or [])]
+    source = policy.keypoint_source()  # the camera keypoint source: one pipeline per env
+    source.pipelines = [Recording(KeypointPipeline(source.annotation, source.settings))]
+    labels = source.annotation.labels
+    idx = [LANDMARK_NAMES.index(n) for n in (source.annotation.landmarks or [])]
     obs, _ = env.reset(seed=seed)
     frames = []
     for _ in range(max_steps):
         batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [env.task_description]})
         with torch.inference_mode():
             action = post(policy.select_action(batch))
-        kp = policy._trackers[0].last
+        kp = source.pipelines[0].last
         gt = obs["landmarks_px"].reshape(-1, 2)[idx] if idx else None
         frames.append(draw(obs["pixels"], kp.points_2d, kp.visible, labels, gt, scale=3))
         obs, _, terminated, truncated, info = env.step(action[0].cpu().numpy())

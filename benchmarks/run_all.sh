@@ -51,11 +51,8 @@ train_for() {  # name, minutes, extra flags...: as many steps as fit (a checkpoi
 }
 P3PO_STEPS=${P3PO_STEPS:-5000}  # ~12.5 min at the ~6.7 steps/s lerobot-train logs here (batch 64)
 KP=(--dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp")
-# The history must span the task's longest pause: the expert closes the gripper for 40 frames
-# before it lifts, so 10 steps every 5th frame (46 frames, 3 s at 15 fps) see the closing start.
-# With the paper's 2 s (stride 3) the fingers' last motion is at the history's oldest steps when
-# the lift is due: RESULTS.md, "History span".
-P3PO=(--policy.type=p3po --policy.history_stride="${STRIDE:-5}")
+# The policy's defaults are the benchmark's settings (a 3 s history: RESULTS.md, "History span").
+P3PO=(--policy.type=p3po)
 
 # 4. Each method is trained, then evaluated (most important first, so a cut-short run still has the
 #    headline). Success: 50 in-domain episodes for P3-PO (issue 4's target), 30 per other cell, fixed

@@ -105,7 +105,8 @@ def online(ckpt: str, episodes: int = 2) -> None:
     print(f"online step (correspondence on frame 0, then tracking + lifting + policy), 224 px: "
           f"median {statistics.median(step_ms):.1f} ms, first frame {step_ms[0]:.0f} ms, "
           f"p90 {np.percentile(step_ms, 90):.1f} ms over {len(step_ms)} steps")
-    pipe = KeypointPipeline(policy._annotation(), policy._pipeline_settings())
+    source = policy.keypoint_source()
+    pipe = KeypointPipeline(source.annotation, source.settings)
     t = time.perf_counter()
     pipe.reset()
     pipe(*frames[0])
@@ -127,7 +128,7 @@ def main() -> None:
     torch.manual_seed(0)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     b, t_obs, c = a.batch, 10, 10
-    pol = p3po_policy()  # sets its own thread count (config.train_threads / inference_threads)
+    pol = p3po_policy()
     p_batch = {
         "observation.keypoints": torch.randn(b, t_obs, 3 * K),
         "action": torch.randn(b, t_obs - 1 + c, A),
@@ -152,11 +153,10 @@ def main() -> None:
     pol.eval()
     pol.reset()
     kp = {"observation.keypoints": torch.randn(1, 3 * K)}
-    p_ms = latency_ms(lambda: pol.select_action(kp), 300)  # the default: every core (inference_threads=0)
-    threads, default = torch.get_num_threads(), pol.config.inference_threads
-    pol.config.inference_threads = 1
+    threads = torch.get_num_threads()  # torch's default: one per core (or OMP_NUM_THREADS)
+    p_ms = latency_ms(lambda: pol.select_action(kp), 300)
+    torch.set_num_threads(1)
     p_ms_1 = latency_ms(lambda: pol.select_action(kp), 300)
-    pol.config.inference_threads = default
     torch.set_num_threads(threads)  # ACT with as many threads as P3-PO's default
     act.eval()
     img = {"observation.image": torch.rand(1, 3, H, H), "observation.state": torch.randn(1, 4)}

@@ -78,8 +78,7 @@ def main() -> None:
     if (train / "checkpoints" / "last").exists() is False and train.exists():
         shutil.rmtree(train)  # lerobot-train refuses an existing output_dir without a finished run
     stage("train p3po", train / "checkpoints" / "last", [
-        # history_stride=5: the 10-step history spans the expert's 40-frame gripper close (RESULTS.md)
-        str(BIN / "lerobot-train"), "--policy.type=p3po", "--policy.history_stride=5",
+        str(BIN / "lerobot-train"), "--policy.type=p3po",
         "--dataset.repo_id=local/xarm_lift_kp",
         f"--dataset.root={kp}", "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false",
         f"--steps={a.steps}", "--batch_size=64", "--num_workers=0", f"--save_freq={a.steps}",

@@ -23,6 +23,9 @@ SALIENCY_LAB = 12.0
 SEED_LAB = 25.0
 # An object whose mean chroma is below this is achromatic (grey, black, white): hue is noise.
 CHROMATIC_MIN = 10.0
+# A template whose matched channels all vary less than this (Lab units, about a camera's noise)
+# has nothing to match: a point clicked on flat background or table.
+FLAT_LAB = 1.0
 
 
 def to_lab(rgb: np.ndarray) -> np.ndarray:
@@ -105,6 +108,13 @@ class ObjectModel:
     def size(self) -> tuple[int, int]:
         x0, y0, x1, y1 = self.box
         return x1 - x0, y1 - y0
+
+    @property
+    def flat(self) -> bool:
+        """No contrast in the channels the matchers weigh (lightness; chroma and hue too for a
+        chromatic object): NCC is silent, so no search can place this object."""
+        used = self.template if self.hue_ab is not None else self.template[..., :1]
+        return bool((used.reshape(-1, used.shape[-1]).std(0) < FLAT_LAB).all())
 
 
 def channels(lab: np.ndarray, hue_ab: np.ndarray | None, chroma_ref: float) -> np.ndarray:

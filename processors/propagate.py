@@ -241,6 +241,8 @@ def propagate(cfg: PropagateConfig) -> Path:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     src, dst, info, ann, settings, camera = check_inputs(cfg)
+    # The backends load (and fail, e.g. a deep model without weights) before anything is written.
+    pipe = KeypointPipeline(ann, settings)
     partial = dst.with_name(dst.name + PARTIAL_SUFFIX)
     cache = partial / "episodes"
     key = run_key(ann, settings, camera, info)
@@ -262,14 +264,11 @@ def propagate(cfg: PropagateConfig) -> Path:
     t = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4) if "camera_extrinsics" in cam_info else None
     depth_key = cfg.depth_key if settings.depth == "dataset" else None
 
-    pipe = None
     episodes = list(range(ds.meta.total_episodes))
     for ep in tqdm(episodes, desc="propagating", unit="ep"):
         out = cache / f"episode_{ep:06d}.npz"
         if out.is_file():
             continue
-        if pipe is None:
-            pipe = KeypointPipeline(ann, settings)
         rgb, depth = episode_frames(ds, ep, camera, depth_key)
         res = propagate_episode(pipe, rgb, depth, k, t)
         tmp = out.with_name(out.stem + ".tmp.npz")
@@ -295,7 +294,6 @@ def propagate(cfg: PropagateConfig) -> Path:
     assembled = partial / "dataset"
     if assembled.exists():
         shutil.rmtree(assembled)
-    logging.getLogger("lerobot").setLevel(logging.WARNING)
     new = modify_features(ds, add_features={n: (values[n], feats[n]) for n in feats}, remove_features=remove,
                           output_dir=assembled, repo_id=cfg.output.repo_id or f"local/{dst.name}")
     del new
@@ -312,7 +310,9 @@ def propagate(cfg: PropagateConfig) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # This command owns the process: our progress at INFO, LeRobot's per-episode chatter only from WARNING.
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    logging.getLogger("lerobot").setLevel(logging.WARNING)
     cfg = parse_flags(PropagateConfig, argv)
     propagate(cfg)
     return 0
