@@ -5,7 +5,7 @@
 
 Without a model path a tiny random SD-layout model is built (as in tests/test_deep_backends.py):
 its timings measure our plumbing (VAE encode, noising, the hooked UNet up to up_blocks[1], the
-matching), not SD-2.1, which DESIGN §7 puts at ~10 s per image per ensemble member on this CPU.
+matching), not SD-2.1, measured at ~10 s per image per ensemble member on this CPU (RESULTS.md).
 """
 
 from __future__ import annotations

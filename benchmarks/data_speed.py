@@ -1,6 +1,6 @@
 """Training data path of p3po: `lerobot-train` on the default `propagate` output (videos kept) and on
-the points-only copy, with LeRobot's default --num_workers and with 0 (issue 11's target: the
-default output within 10% of the points-only speed, with no flag).
+the points-only copy, with LeRobot's default --num_workers and with 0 (the target: the default
+output within 10% of the points-only speed, with no flag).
 
     .venv/bin/python benchmarks/data_speed.py --full benchmarks/out/xarm_lift_kp_full \
         --points benchmarks/out/xarm_lift_kp [--steps 200]

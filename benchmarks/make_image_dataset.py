@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/make_image_dataset.py SRC_ROOT DST_ROOT
 
 LeRobot's built-in policies take every numeric observation.* column as a state input and every
-video as a camera (DESIGN §5): ACT must not see depth or the sim's ground-truth landmarks.
+video as a camera: ACT must not see depth or the sim's ground-truth landmarks.
 """
 
 import sys

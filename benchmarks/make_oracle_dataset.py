@@ -4,7 +4,7 @@ by the sim's ground-truth 3D landmarks (`observation.landmarks_3d`) of the annot
     .venv/bin/python benchmarks/make_oracle_dataset.py KP_ROOT DST_ROOT
 
 Trained with `--policy.keypoints_source=landmarks`, the policy reads the same ground truth online
-(lerobot-eval), so oracle vs pipeline measures what propagation costs the policy (issue 5).
+(lerobot-eval), so oracle vs pipeline measures what propagation costs the policy.
 """
 
 import json

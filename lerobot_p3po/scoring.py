@@ -20,6 +20,14 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.dataset.columns import (
+    INFO_ANNOTATION,
+    KEYPOINTS,
+    KEYPOINTS_2D,
+    KEYPOINTS_VISIBLE,
+    LANDMARKS_PX,
+    LANDMARKS_VISIBLE,
+)
 from lerobot_p3po.errors import P3POError, parse_flags
 from lerobot_p3po.sims.xarm.expert import episode_phases
 
@@ -44,12 +52,12 @@ def load_columns(root: Path) -> tuple[dict, dict[str, np.ndarray]]:
         raise P3POError(f"{root} is not a LeRobot dataset (no meta/info.json): pass --dataset.root=DST_DIR")
     info = json.loads(info_path.read_text())
     feats = info["features"]
-    need = ["observation.keypoints_2d", "observation.keypoints_visible"]
+    need = [KEYPOINTS_2D, KEYPOINTS_VISIBLE]
     if any(k not in feats for k in need):
         raise P3POError(f"{root} has no keypoint columns: run `lerobot-p3po propagate` first")
-    if "observation.landmarks_px" not in feats:
+    if LANDMARKS_PX not in feats:
         raise P3POError(f"{root} has no ground-truth landmarks: score-keypoints needs a sim dataset")
-    cols = [*need, "observation.landmarks_px", "observation.landmarks_visible", "action", "episode_index",
+    cols = [*need, LANDMARKS_PX, LANDMARKS_VISIBLE, "action", "episode_index",
             "frame_index"]
     files = sorted((root / "data").glob("*/*.parquet"))
     table = pq.read_table(files, columns=cols) if len(files) == 1 else None
@@ -63,7 +71,7 @@ def load_columns(root: Path) -> tuple[dict, dict[str, np.ndarray]]:
 
 
 def match_landmarks(feats: dict) -> tuple[Annotation, list[int]]:
-    ann_dict = (feats["observation.keypoints"].get("info") or {}).get("p3po_annotation")
+    ann_dict = (feats[KEYPOINTS].get("info") or {}).get(INFO_ANNOTATION)
     if ann_dict is None:
         raise P3POError("the keypoint feature carries no annotation: re-run `lerobot-p3po propagate`")
     ann = Annotation.from_dict(ann_dict)
@@ -71,7 +79,7 @@ def match_landmarks(feats: dict) -> tuple[Annotation, list[int]]:
         raise P3POError(
             "the annotation names no ground-truth landmarks: annotate with --from_landmarks=... to score"
         )
-    names = [n.rsplit(".", 1)[0] for n in feats["observation.landmarks_px"]["names"][::2]]
+    names = [n.rsplit(".", 1)[0] for n in feats[LANDMARKS_PX]["names"][::2]]
     missing = [n for n in ann.landmarks if n not in names]
     if missing:
         raise P3POError(f"landmarks {missing} are not in this dataset's ground truth ({names})")
@@ -107,10 +115,10 @@ def score(root: Path) -> dict:
     feats, d = load_columns(root)
     ann, lm = match_landmarks(feats)
     k = ann.num_points
-    pred = d["observation.keypoints_2d"].reshape(-1, k, 2)
-    pred_vis = d["observation.keypoints_visible"].reshape(-1, k) > 0.5
-    gt = d["observation.landmarks_px"].reshape(len(pred), -1, 2)[:, lm]
-    gt_vis = d["observation.landmarks_visible"].reshape(len(pred), -1)[:, lm] > 0.5
+    pred = d[KEYPOINTS_2D].reshape(-1, k, 2)
+    pred_vis = d[KEYPOINTS_VISIBLE].reshape(-1, k) > 0.5
+    gt = d[LANDMARKS_PX].reshape(len(pred), -1, 2)[:, lm]
+    gt_vis = d[LANDMARKS_VISIBLE].reshape(len(pred), -1)[:, lm] > 0.5
     err = np.linalg.norm(pred - gt, axis=-1)
     res: dict = {"overall": metrics(err, gt_vis, pred_vis), "points": {}, "phases": {}}
     for i, label in enumerate(ann.labels):

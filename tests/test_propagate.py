@@ -306,3 +306,18 @@ def test_points_lift_close_to_the_ground_truth_3d(propagated):
     gt = gt[:, [LANDMARK_NAMES.index(n) for n in NAMES]]
     err = np.median(np.linalg.norm(kp - gt, axis=-1), axis=0)
     assert (err < 0.02).all(), dict(zip(NAMES, err.round(3), strict=True))
+
+
+def test_deep_backend_without_weights_fails_before_any_output(work, tmp_path):
+    """Offline, a DIFT model that is nowhere: one line of at most 200 characters, nothing written."""
+    from helpers import BIN, run
+
+    _, src, ann = work
+    dst = tmp_path / "deep"
+    r = run([BIN / "lerobot-p3po", "propagate", *args(src, ann, dst, "--correspondence=dift",
+                                                        "--dift.model_id=nobody/no-such-model")], timeout=120)
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and len(lines[0]) <= 200, lines
+    assert "nobody/no-such-model" in lines[0] and "Traceback" not in r.stderr
+    assert not dst.exists() and not dst.with_name(dst.name + ".partial").exists()

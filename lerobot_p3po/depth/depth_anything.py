@@ -1,4 +1,4 @@
-"""Depth Anything V2 metric depth (the paper's estimated-depth variant, §IV; DESIGN §6-7).
+"""Depth Anything V2 metric depth (the paper's estimated-depth variant, §IV).
 
 Loaded with transformers' AutoModelForDepthEstimation and AutoImageProcessor from `model_id`
 (default `depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf`; the official code used the

@@ -21,6 +21,7 @@ import numpy as np
 from lerobot.envs.configs import EnvConfig
 from tqdm import tqdm
 
+from lerobot_p3po.dataset.columns import LANDMARKS_3D, LANDMARKS_PX, LANDMARKS_VISIBLE
 from lerobot_p3po.errors import P3POError, parse_flags
 from lerobot_p3po.sims.xarm import XarmEnv
 
@@ -61,15 +62,15 @@ def dataset_features(env, use_videos: bool) -> dict:
                               "info": cam},
         "observation.state": {"dtype": "float32", "shape": (4,), "names": ["eef.x", "eef.y", "eef.z", "gripper"]},
         "action": {"dtype": "float32", "shape": (4,), "names": ["dx", "dy", "dz", "gripper"]},
-        "observation.landmarks_px": {
+        LANDMARKS_PX: {
             "dtype": "float32",
             "shape": (2 * len(LANDMARK_NAMES),),
             "names": [f"{n}.{c}" for n in LANDMARK_NAMES for c in ("u", "v")],
         },
-        "observation.landmarks_visible": {
+        LANDMARKS_VISIBLE: {
             "dtype": "float32", "shape": (len(LANDMARK_NAMES),), "names": list(LANDMARK_NAMES),
         },
-        "observation.landmarks_3d": {
+        LANDMARKS_3D: {
             "dtype": "float32",
             "shape": (3 * len(LANDMARK_NAMES),),
             "names": [f"{n}.{c}" for n in LANDMARK_NAMES for c in ("x", "y", "z")],
@@ -88,9 +89,9 @@ def _frame(obs: dict, action: np.ndarray, task: str) -> dict:
         "observation.image": obs["pixels"],
         "observation.state": obs["agent_pos"].astype(np.float32),
         "action": action.astype(np.float32),
-        "observation.landmarks_px": obs["landmarks_px"].astype(np.float32),
-        "observation.landmarks_visible": obs["landmarks_visible"].astype(np.float32),
-        "observation.landmarks_3d": obs["landmarks_3d"].astype(np.float32),
+        LANDMARKS_PX: obs["landmarks_px"].astype(np.float32),
+        LANDMARKS_VISIBLE: obs["landmarks_visible"].astype(np.float32),
+        LANDMARKS_3D: obs["landmarks_3d"].astype(np.float32),
         "task": task,
     }
     if "depth" in obs:

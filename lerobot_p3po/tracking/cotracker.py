@@ -1,4 +1,4 @@
-"""CoTracker3 online point tracking (Karaev et al.), the tracker of P3-PO (paper §III-B, DESIGN §6-7).
+"""CoTracker3 online point tracking (Karaev et al.), the tracker of P3-PO (paper §III-B).
 
 CoTracker's code and weights are CC-BY-NC and not on PyPI: they are never vendored here. The model
 is what a user loads with `torch.hub.load("facebookresearch/co-tracker", "cotracker3_online")`
@@ -65,7 +65,7 @@ def load_hub_model(repo: str, model: str):
 
 @dataclass
 class CoTrackerOptions:
-    """`--cotracker.*`: the official P3-PO code's settings (DESIGN §6)."""
+    """`--cotracker.*`: the official P3-PO code's settings (window 16, 6x6 support grid, visibility 0.6)."""
 
     repo: str = "facebookresearch/co-tracker"
     """torch.hub repo, or a local clone of it (loaded with source=local)."""

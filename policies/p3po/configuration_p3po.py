@@ -53,7 +53,7 @@ class P3POConfig(PreTrainedConfig):
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {"STATE": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD}
     )
-    """Normalisation of keypoints, state and action (MEAN_STD, inside the model: see modeling_p3po)."""
+    """Normalisation of keypoints, state and action: MEAN_STD, done inside the model (modeling_p3po)."""
 
     # Architecture
     encoder_hidden_dim: int = 512
@@ -91,6 +91,9 @@ class P3POConfig(PreTrainedConfig):
         super().__post_init__()
         if self.representation not in REPRESENTATIONS:
             raise P3POError(f"unknown --policy.representation={self.representation}: use points or graph")
+        if any(mode != NormalizationMode.MEAN_STD for mode in self.normalization_mapping.values()):
+            raise P3POError("p3po normalises keypoints, state and action with MEAN_STD inside the model: "
+                            "leave --policy.normalization_mapping at its default")
         if self.keypoint_noise_m < 0:
             raise P3POError(f"--policy.keypoint_noise_m={self.keypoint_noise_m} must be >= 0 (metres; 0: off)")
         if self.keypoints_source not in KEYPOINT_SOURCES:

@@ -303,7 +303,6 @@ class XarmLiftEnv(gym.Env):
         d.ctrl[:] = GRIPPER_OPEN
         mujoco.mj_forward(m, d)
         mujoco.mj_step(m, d, nstep=_SETTLE_SUBSTEPS)
-        self._steps = 0
         return self._get_obs(), {"is_success": False}
 
     def step(self, action):
@@ -314,7 +313,6 @@ class XarmLiftEnv(gym.Env):
         d.mocap_quat[self._mocap] = self.gripper_rotation
         d.ctrl[:] = action[3]
         mujoco.mj_step(m, d, nstep=2)
-        self._steps += 1
         obs = self._get_obs()
         success = self.is_success()
         return obs, float(success), success, False, {"is_success": success}

@@ -1,6 +1,6 @@
 """Builds the xArm lift scene from gym-xarm's MJCF assets, with object variants and distractors.
 
-gym-xarm's env classes are broken on current gymnasium/mujoco (DESIGN §3); its assets are fine,
+gym-xarm's env classes are broken on current gymnasium/mujoco (README, the xArm env); its assets are fine,
 so we load `lift.xml` with `mujoco.MjSpec` and edit the spec before compiling.
 """
 
