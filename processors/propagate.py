@@ -14,10 +14,10 @@ camera intrinsics. A NEW dataset is written (the source is only read) with
   observation.keypoints_2d       float32 (K*2,)  names <label>.u/.v, pixels
   observation.keypoints_visible  float32 (K,)    1 where the point is visible
 
-their statistics in meta/stats.json, the annotation (`info[INFO_ANNOTATION]`, reference image
-included) and the pipeline settings (`info[INFO_PIPELINE]`) in the `info` of
+their statistics in meta/stats.json, the annotation (`info["p3po_annotation"]`, reference image
+included) and the pipeline settings (`info["p3po_pipeline"]`; names in dataset/columns.py) in the `info` of
 `observation.keypoints`, and a dataset card (README.md). `--output.points_only=true` drops the
-video/image columns, so training a point policy never decodes video.
+video/image columns for a smaller copy (p3po decodes no video in training either way).
 
 Each finished episode is cached under `<output.root>.partial/episodes/`; an interrupted run
 resumes from there when re-run with the same flags, and the final dataset appears at
@@ -69,7 +69,7 @@ class SourceDatasetConfig:
 class OutputDatasetConfig:
     repo_id: str = ""  # the new keypoint dataset
     root: str | None = None  # where to write it; must not exist
-    points_only: bool = False  # drop video/image columns (fast point-policy training)
+    points_only: bool = False  # drop video/image columns (a smaller copy; p3po trains as fast on either)
 
 
 @dataclass

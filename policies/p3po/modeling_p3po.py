@@ -137,7 +137,6 @@ class PointPolicyNet(nn.Module):
         return self.act(self.attend(e, last_only=True)[:, -1])
 
 
-
 # ---- deployment -------------------------------------------------------------------------------
 class TemporalEnsembler:
     """Averages, for each executed step, every chunk that predicted it: the i-th oldest gets weight

@@ -9,6 +9,8 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 
+from lerobot_p3po.errors import P3POError
+
 GYM_NAMESPACE = "lerobot_p3po"
 
 
@@ -46,7 +48,7 @@ class XarmEnv(EnvConfig):
 
     def __post_init__(self):
         if self.obs_type != "pixels_agent_pos":
-            raise ValueError(f"--env.obs_type={self.obs_type} is not supported: use pixels_agent_pos")
+            raise P3POError(f"--env.obs_type={self.obs_type} is not supported: use pixels_agent_pos")
         h, w = self.observation_height, self.observation_width
         self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3))
         self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(4,))
