@@ -14,10 +14,16 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
+from lerobot_p3po.dataset.columns import (
+    INFO_ANNOTATION,
+    KEYPOINTS,
+    KEYPOINTS_2D,
+    KEYPOINTS_VISIBLE,
+    LANDMARKS_PX,
+    read_columns,
+)
 from lerobot_p3po.errors import P3POError, parse_flags
-from lerobot_p3po.scoring import load_columns, match_landmarks
 
 # Distinct colours (RGB), cycled for more points.
 PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
@@ -41,20 +47,39 @@ class VisualizeConfig:
     show_ground_truth: bool = True  # crosses at the sim's landmarks, when present
 
 
-def episode_frames(root: Path, camera: str, episode: int) -> list[np.ndarray]:
+def _info(root: Path) -> dict:
+    path = root / "meta" / "info.json"
+    if not path.is_file():
+        raise P3POError(f"{root} is not a LeRobot dataset (no meta/info.json): pass --dataset.root=DST_DIR")
+    return json.loads(path.read_text())
+
+
+def decode_episode(root: Path, camera: str, episode: int) -> np.ndarray:
+    """(T, H, W, 3) uint8 frames of one episode of the dataset at `root`."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    info = json.loads((root / "meta" / "info.json").read_text())
-    if camera not in info["features"]:
+    from lerobot_p3po.dataset.frames import episode_frames
+
+    info = _info(root)
+    if info["features"].get(camera, {}).get("dtype") not in ("video", "image"):
         cams = [k for k, f in info["features"].items() if f["dtype"] in ("video", "image")]
         raise P3POError(f"{root} has no camera '{camera}' (cameras: {cams or 'none'}): pass --source_root=SRC_DIR"
                         " of the dataset it was propagated from, or --camera=")
+    if not 0 <= episode < info["total_episodes"]:
+        raise P3POError(f"{root} has no episode {episode}: is --source_root the dataset these keypoints were "
+                        "propagated from?")
     ds = LeRobotDataset("local/source", root=root, episodes=[episode])
-    frames = []
-    for i in tqdm(range(len(ds)), desc=f"decoding episode {episode}", leave=False):
-        img = ds[i][camera]
-        frames.append((img.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8))
-    return frames
+    return episode_frames(ds, episode, camera)[0]
+
+
+def ground_truth_columns(feats: dict, ann_dict: dict) -> list[int] | None:
+    """The sim's landmark each point was clicked from, as indices into observation.landmarks_px;
+    None (no crosses) when the dataset has no such ground truth (real robot data)."""
+    names = ann_dict.get("landmarks")
+    if not names or LANDMARKS_PX not in feats:
+        return None
+    have = [n.rsplit(".", 1)[0] for n in feats[LANDMARKS_PX]["names"][::2]]
+    return [have.index(n) for n in names] if set(names) <= set(have) else None
 
 
 def draw(frame: np.ndarray, pts: np.ndarray, vis: np.ndarray, labels: list[str], gt: np.ndarray | None,
@@ -80,7 +105,11 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
     import av
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    with av.open(str(path), "w") as out:
+    try:
+        container = av.open(str(path), "w")
+    except ValueError:  # av knows no container for this name
+        raise P3POError(f"cannot write a video named {path}: give --output a name ending in .mp4") from None
+    with container as out:
         codec = "libx264" if "libx264" in av.codecs_available else "mpeg4"
         stream = out.add_stream(codec, rate=fps)
         stream.height, stream.width = frames[0].shape[:2]
@@ -94,31 +123,33 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
 
 def visualize(cfg: VisualizeConfig) -> Path:
     root = Path(cfg.dataset.root)
-    feats, d = load_columns(root) if (root / "meta" / "info.json").is_file() else (None, None)
-    if feats is None:
-        raise P3POError(f"{root} is not a LeRobot dataset: pass --dataset.root=DST_DIR")
+    info = _info(root)
+    feats = info["features"]
+    if KEYPOINTS_2D not in feats or KEYPOINTS_VISIBLE not in feats:
+        raise P3POError(f"{root} has no keypoint columns: run `lerobot-p3po propagate` first")
+    ann_dict = (feats.get(KEYPOINTS, {}).get("info") or {}).get(INFO_ANNOTATION)
+    if ann_dict is None:
+        raise P3POError(f"{root}'s keypoint feature carries no annotation: re-run `lerobot-p3po propagate`")
+    if cfg.scale < 1:
+        raise P3POError(f"--scale={cfg.scale}: use a whole number of 1 or more")
+    labels = list(ann_dict["labels"])
+    k = len(labels)
+    lm = ground_truth_columns(feats, ann_dict) if cfg.show_ground_truth else None
+    d = read_columns(root, [KEYPOINTS_2D, KEYPOINTS_VISIBLE, "episode_index", *([LANDMARKS_PX] if lm else [])])
     episodes = np.unique(d["episode_index"])
     if cfg.episode not in episodes:
         raise P3POError(f"episode {cfg.episode} is not in {root} (episodes {episodes.min()}-{episodes.max()})")
-    ann_dict = feats["observation.keypoints"]["info"]["p3po_annotation"]
-    labels = list(ann_dict["labels"])
-    k = len(labels)
     rows = d["episode_index"] == cfg.episode
-    pts = d["observation.keypoints_2d"][rows].reshape(-1, k, 2)
-    vis = d["observation.keypoints_visible"][rows].reshape(-1, k) > 0.5
-    gt = None
-    if cfg.show_ground_truth and ann_dict.get("landmarks"):
-        _, lm = match_landmarks(feats)
-        gt = d["observation.landmarks_px"][rows].reshape(len(pts), -1, 2)[:, lm]
-    video_root = Path(cfg.source_root) if cfg.source_root else root
-    frames = episode_frames(video_root, cfg.camera, cfg.episode)
+    pts = d[KEYPOINTS_2D][rows].reshape(-1, k, 2)
+    vis = d[KEYPOINTS_VISIBLE][rows].reshape(-1, k) > 0.5
+    gt = d[LANDMARKS_PX][rows].reshape(len(pts), -1, 2)[:, lm] if lm else None
+    frames = decode_episode(Path(cfg.source_root) if cfg.source_root else root, cfg.camera, cfg.episode)
     if len(frames) != len(pts):
         raise P3POError(f"the video has {len(frames)} frames but the keypoints {len(pts)}: is --source_root "
                         "the dataset these keypoints were propagated from?")
-    fps = json.loads((root / "meta" / "info.json").read_text())["fps"]
     out = [draw(f, p, v, labels, None if gt is None else gt[t], cfg.scale)
            for t, (f, p, v) in enumerate(zip(frames, pts, vis, strict=True))]
-    write_mp4(out, Path(cfg.output), fps)
+    write_mp4(out, Path(cfg.output), info["fps"])
     cv2.imwrite(str(Path(cfg.output).with_suffix(".png")), cv2.cvtColor(out[len(out) // 2], cv2.COLOR_RGB2BGR))
     print(f"wrote {cfg.output} ({len(out)} frames; middle frame as {Path(cfg.output).with_suffix('.png')})")
     return Path(cfg.output)

@@ -12,8 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
-from lerobot_p3po import annotate, cli
+from lerobot_p3po import cli
 from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.annotation import page as annotate
 from lerobot_p3po.errors import P3POError
 
 REPO = "local/annotate_test"
@@ -164,6 +165,22 @@ def test_bad_input_is_one_line_error(video_ds, tmp_path, capsys, flags, message)
     line = cli_error(capsys, cmd(video_ds, out, *flags))
     assert message in line, line
     assert not out.exists() and not out.with_suffix(".png").exists()
+
+
+@pytest.mark.parametrize("flag, message", [
+    ("--dataset.repo_idd=x", "unrecognized arguments: --dataset.repo_idd=x"),
+    ("--episode=abc", "Couldn't parse 'abc' into an int"),
+])
+def test_bad_flag_is_one_line_error_from_the_command(tmp_path, flag, message):
+    """The real entry point: a misspelt flag or a bad value is one `error:` line, exit 2, not argparse's usage."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([str(Path(sys.executable).parent / "lerobot-p3po"), "annotate", flag], check=False,
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    assert message in lines[0], lines[0]
 
 
 def test_missing_dataset(tmp_path, capsys):

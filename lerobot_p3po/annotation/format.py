@@ -51,16 +51,24 @@ class Annotation:
         return np.asarray(self.points, dtype=np.float32).reshape(-1, 2)
 
     def validate(self) -> Annotation:
-        h, w = self.image_size
-        if self.num_points == 0:
+        try:  # a hand-edited file may hold anything
+            pts = np.asarray(self.points, dtype=np.float32)
+            h, w = (int(v) for v in self.image_size)
+        except (TypeError, ValueError):
+            pts = None
+        if pts is not None and pts.size == 0:
             raise AnnotationError("the annotation has no points: click at least one point (or pass --points)")
+        if pts is None or pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
+            raise AnnotationError(f"points must be [x, y] pairs of finite numbers and image_size [height, width], "
+                                  f"got {self.points} and {self.image_size}: re-save with `lerobot-p3po annotate`")
+        if not isinstance(self.labels, list) or not all(isinstance(s, str) for s in self.labels):
+            raise AnnotationError(f"labels must be a list of names, got {self.labels!r}")
         if len(self.labels) != self.num_points:
             raise AnnotationError(
                 f"{self.num_points} points but {len(self.labels)} labels: give one label per point"
             )
         if len(set(self.labels)) != len(self.labels):
             raise AnnotationError(f"labels must be unique, got {self.labels}: rename the duplicates")
-        pts = self.points_array
         outside = (pts[:, 0] < 0) | (pts[:, 0] > w - 1) | (pts[:, 1] < 0) | (pts[:, 1] > h - 1)
         if outside.any():
             i = int(np.flatnonzero(outside)[0])
@@ -99,7 +107,12 @@ class Annotation:
 
     @classmethod
     def from_dict(cls, d: dict) -> Annotation:
+        if not isinstance(d, dict) or not {"points", "labels", "image_size"} <= set(d):
+            raise AnnotationError("not a P3-PO annotation (it needs points, labels and image_size): "
+                                  "make one with `lerobot-p3po annotate`")
         d = dict(d)
+        if not isinstance(d.get("version", 1), int):
+            raise AnnotationError(f"annotation version {d['version']!r} is not a number: re-save it")
         if d.get("version", 1) > ANNOTATION_VERSION:
             raise AnnotationError(
                 f"annotation version {d['version']} is newer than this lerobot-p3po understands "
@@ -112,8 +125,14 @@ class Annotation:
             raise AnnotationError(f"unknown annotation fields {sorted(unknown)}: is this a P3-PO annotation?")
         ann = cls(**d)
         if png is not None:
-            buf = np.frombuffer(base64.b64decode(png), np.uint8)
-            ann.image = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            try:
+                bgr = cv2.imdecode(np.frombuffer(base64.b64decode(png), np.uint8), cv2.IMREAD_COLOR)
+            except (ValueError, TypeError):  # not base64 at all
+                bgr = None
+            if bgr is None:
+                raise AnnotationError("the annotation's embedded reference image is not a PNG: re-run the command "
+                                      "that wrote it")
+            ann.image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         return ann
 
     def save(self, path: str | Path) -> Path:
@@ -144,5 +163,8 @@ class Annotation:
                 raise AnnotationError(
                     f"reference image {img_path} is missing: keep the PNG next to {path.name}"
                 )
-            ann.image = cv2.cvtColor(cv2.imread(str(img_path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            bgr = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise AnnotationError(f"reference image {img_path} is not a readable image: re-save the annotation")
+            ann.image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         return ann.validate()

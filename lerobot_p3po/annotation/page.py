@@ -34,11 +34,10 @@ from importlib import resources
 from pathlib import Path
 
 import cv2
-import draccus
 import numpy as np
 
 from lerobot_p3po.annotation.format import Annotation, AnnotationError
-from lerobot_p3po.errors import P3POError
+from lerobot_p3po.errors import P3POError, parse_flags
 
 log = logging.getLogger("lerobot_p3po.annotation.page")
 LANDMARKS_KEY = "observation.landmarks_px"
@@ -140,18 +139,9 @@ def read_frame(repo_id: str, root: str | None, episode: int, frame: int, camera:
     if int(row["frame_index"]) != frame:
         raise P3POError(f"episode {episode} of {repo_id} is not stored in frame order: re-record it")
 
-    if camera in meta.video_keys:  # decode this camera at this timestamp only
-        from lerobot.datasets.video_utils import decode_video_frames
+    from lerobot_p3po.dataset.frames import episode_frames
 
-        ep = meta.episodes[episode]
-        ts = float(ep[f"videos/{camera}/from_timestamp"]) + float(row["timestamp"])
-        video = path / meta.get_video_file_path(episode, camera)
-        chw = decode_video_frames(video, [ts], ds.tolerance_s, ds._video_backend, return_uint8=True)[0]
-        image = chw.permute(1, 2, 0).numpy()
-    else:
-        chw = rows.select_columns([camera])[start + frame][camera]  # float in [0, 1]
-        image = (np.asarray(chw).transpose(1, 2, 0) * 255.0).round().clip(0, 255).astype(np.uint8)
-    image = np.ascontiguousarray(image[..., :3], dtype=np.uint8)
+    image = episode_frames(ds, episode, camera, frames=[frame])[0][0]  # this camera, this frame only
     return Frame(image, repo_id, episode, frame, camera, row, dict(meta.features))
 
 
@@ -440,6 +430,6 @@ def run(cfg: AnnotateConfig) -> Annotation:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = draccus.parse(AnnotateConfig, args=sys.argv[1:] if argv is None else list(argv))
+    cfg = parse_flags(AnnotateConfig, sys.argv[1:] if argv is None else list(argv))
     run(cfg)
     return 0

@@ -224,6 +224,12 @@ class ClassicalCorrespondence:
         out = np.zeros((self.num_points, 2), np.float32)
         self.last_scores = []
         for m in self.models:
+            if m.flat:
+                # Flat background or table: nothing to match. The points stay where they were
+                # clicked (with a fixed camera, the background is where it was).
+                out[m.index] = place_points(m, m.box[0], m.box[1], 1.0)
+                self.last_scores.append(-np.inf)
+                continue
             ch = channels(lab, m.hue_ab, m.chroma)
             if m.hue_ab is not None:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
@@ -233,7 +239,9 @@ class ClassicalCorrespondence:
                 weights = (1.0, 1.0, 1.0)  # lightness, chroma, hue
             else:
                 weights = (1.0, 0.0)
-                x, y, s, _ = match_model(m, ch, None, self.scales, weights)
+                x, y, s, sc = match_model(m, ch, None, self.scales, weights)
+            if not np.isfinite(sc):  # the template fits the image at no scale: start from the click
+                x, y, s = m.box[0], m.box[1], 1.0
             fine = [s * f for f in np.geomspace(0.96, 1.04, 5)]
             box = (int(x) - 4, int(y) - 4, int(x) + 5, int(y) + 5)
             x2, y2, s2, score = match_model(m, ch, box, fine, weights, use_mask=True)

@@ -17,6 +17,9 @@ Plain pyramidal LK is dragged off textureless objects when something passes over
   occlude a point whose patch no longer matches (something in front of it) is flagged not visible
           and moves with its object, so it never drifts onto the occluder; an object whose
           template no longer matches at all holds its last placement.
+  hold    an object with no contrast (points clicked on flat background or table), or whose box
+          has left the image, holds its placement, its points flagged not visible; points are
+          always reported inside the image (not visible where their object put them outside).
 One frame per call, no look-ahead: the same code runs in the dataset processor and at deployment.
 """
 
@@ -110,6 +113,7 @@ class _Object:
     def __init__(self, lab, pts, index, point_radius: int, max_samples: int):
         m = build_model(lab, pts, index)
         self.index, self.hue_ab, self.chroma = m.index, m.hue_ab, m.chroma
+        self.flat = m.flat  # flat background or table: no search can place it, it is held
         # lightness, chroma and (chromatic objects only) hue, equally weighted
         self.ch_weights = (1.0, 1.0, 1.0) if m.hue_ab is not None else (1.0, 0.0)
         x0, y0, x1, y1 = m.box
@@ -183,20 +187,27 @@ class ClassicalTracker:
         pts = np.asarray(points, np.float32).reshape(-1, 2)
         if len(pts) != self.num_points:
             raise P3POError(f"tracker built for {self.num_points} points got {len(pts)}")
+        h, w = image.shape[:2]
+        pts = np.clip(pts, 0, np.float32([w - 1, h - 1]))  # an object's model is learned from pixels inside the image
         lab = to_lab(image)
         self._objects = [_Object(lab, pts, idx, self.point_radius, self.max_samples)
                          for idx in self.groups]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
+        for o in self._objects:
+            self.visible[o.index] = not o.flat
         self._frame = 0
         self.patch_score = np.zeros(self.num_points, np.float32)
         return self.visible.copy()
 
     def _channels(self, image, o: _Object):
-        """Matching channels on a crop around the object's reachable placements."""
+        """Matching channels on a crop around the object's reachable placements; None once the
+        object's box has left the image (the crop would hold nothing of it, or be empty)."""
         h, w = image.shape[:2]
         m = self.search_px + self.refine_px + self.point_radius + 3
         sw, sh = o.size[0] * o.scale, o.size[1] * o.scale
+        if o.origin[0] + sw <= 0 or o.origin[1] + sh <= 0 or o.origin[0] >= w or o.origin[1] >= h:
+            return None
         x0, y0 = max(int(o.origin[0]) - m, 0), max(int(o.origin[1]) - m, 0)
         x1, y1 = min(int(o.origin[0] + sw) + m + 1, w), min(int(o.origin[1] + sh) + m + 1, h)
         lab = to_lab(image[y0:y1, x0:x1])
@@ -208,7 +219,11 @@ class ClassicalTracker:
         sig = self.robust_sigma
         self._frame += 1
         for o in self._objects:
-            ch, off = self._channels(image, o)
+            crop = None if o.flat else self._channels(image, o)
+            if crop is None:  # nothing to search: hold the placement, flag the points
+                self.visible[o.index] = False
+                continue
+            ch, off = crop
             origin = o.origin - off
             best = (origin, -np.inf, o.scale)
             # The current scale first: another scale must beat it clearly (no drift under occlusion).
@@ -238,4 +253,9 @@ class ClassicalTracker:
                 self.points[o.index[j]] = q + off
                 self.patch_score[o.index[j]] = psc
                 self.visible[o.index[j]] = psc >= self.visible_score * norm
-        return self.points.copy(), self.visible.copy()
+        # An object may move partly out of view: its points outside the image are not visible and
+        # are reported on the image border (the tracking state keeps where they really are).
+        h, w = image.shape[:2]
+        inside = (self.points >= 0).all(1) & (self.points[:, 0] <= w - 1) & (self.points[:, 1] <= h - 1)
+        self.visible &= inside
+        return np.clip(self.points, 0, np.float32([w - 1, h - 1])), self.visible.copy()
