@@ -183,7 +183,7 @@ def place_points(model: ObjectModel, x0: float, y0: float, scale: float) -> np.n
 
 @dataclass
 class ClassicalCorrespondenceOptions:
-    """Settings of the weight-free correspondence (tuned on renders of the xArm scene, DESIGN §7)."""
+    """Settings of the weight-free correspondence (tuned on renders of the xArm scene)."""
 
     min_scale: float = 0.7
     """Smallest object scale searched against the reference (a farther or smaller instance)."""

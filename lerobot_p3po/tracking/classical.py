@@ -1,7 +1,8 @@
 """Weight-free online point tracker for low-texture scenes (the `classical` backend).
 
-Plain pyramidal LK is dragged off textureless objects when something passes over them (DESIGN
-§7), so this tracker follows OBJECTS, not pixels:
+Plain pyramidal LK is dragged off textureless objects when something passes over them (measured on
+the sim's renders: 11 px median error, 27% within 5 px, while the gripper passes above the cube), so
+this tracker follows OBJECTS, not pixels:
 
   init    the points are grouped into objects as by the correspondence (the annotation's grouping);
           each object's appearance is re-learned from the episode's first frame: its silhouette,
@@ -142,7 +143,7 @@ class _Object:
 
 @dataclass
 class ClassicalTrackerOptions:
-    """Settings of the weight-free tracker (tuned on renders of the xArm scene at 15 fps, DESIGN §7)."""
+    """Settings of the weight-free tracker (tuned on renders of the xArm scene at 15 fps)."""
 
     search_px: int = 3
     """Object search window, +- px around the last placement (objects move ~1 px a frame here)."""
