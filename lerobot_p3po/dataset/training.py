@@ -39,9 +39,10 @@ class TrainingFrames:
     """Columns of every frame of a dataset as tensors, indexed by LeRobot's absolute frame `index`."""
 
     def __init__(self, columns: dict[str, np.ndarray], index: np.ndarray, episode: np.ndarray):
-        self.columns = {k: torch.as_tensor(np.asarray(v, np.float32)).reshape(len(index), -1)
+        # Copies: arrow hands read-only arrays, and torch wants to own what it indexes.
+        self.columns = {k: torch.from_numpy(np.array(v, np.float32)).reshape(len(index), -1)
                         for k, v in columns.items()}
-        index = np.asarray(index, np.int64)
+        index = np.array(index, np.int64)
         self.row_of = torch.full((int(index.max()) + 1,), -1, dtype=torch.long)
         self.row_of[torch.as_tensor(index)] = torch.arange(len(index))
         # Each frame's episode bounds [start, end) in absolute indices: history queries stop there.
