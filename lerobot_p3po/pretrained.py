@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import warnings
 
 import numpy as np
 
@@ -39,6 +40,9 @@ def _offline() -> bool:
     return bool(constants.HF_HUB_OFFLINE)
 
 
+MESSAGE_LIMIT = 200  # characters of the printed `error: ...` line (a terminal's width, twice)
+
+
 def _one_line(e: BaseException, limit: int = 200) -> str:
     s = " ".join(str(e).split())
     return s if len(s) <= limit else s[: limit - 3] + "..."
@@ -51,23 +55,31 @@ def from_pretrained(load, model_id: str, *, backend: str, flag: str, **kwargs):
     `flag` is the command-line option that takes a local copy, e.g. "--dift.model_id".
     """
     local = os.path.isdir(model_id)
-    try:
-        return load(model_id, local_files_only=True, **kwargs)
-    except (OSError, ValueError) as e:  # not in the cache (huggingface_hub errors are OSErrors)
-        err = e
-    if not local and not _offline():
+    with warnings.catch_warnings():
+        # diffusers passes huggingface_hub an argument it deprecated: noise above our one-line error.
+        warnings.filterwarnings("ignore", message=".*local_dir_use_symlinks.*")
         try:
-            return load(model_id, **kwargs)
-        except (OSError, ValueError) as e:
+            return load(model_id, local_files_only=True, **kwargs)
+        except (OSError, ValueError) as e:  # not in the cache (huggingface_hub errors are OSErrors)
             err = e
+        if not local and not _offline():
+            try:
+                return load(model_id, **kwargs)
+            except (OSError, ValueError) as e:
+                err = e
     part = f" ({kwargs['subfolder']})" if kwargs.get("subfolder") else ""
     if local:
-        raise P3POError(
-            f"could not load the {backend} model{part} from the local directory {model_id}: "
-            f"{_one_line(err)}: pass a complete copy of the model with {flag}=/path"
-        ) from None
-    raise P3POError(
-        f"the {backend} weights '{model_id}'{part} are not reachable (offline, and not in the Hugging Face "
-        f"cache): run once with network to download them, or pass a local copy with {flag}=/path "
-        f"[{_one_line(err, 120)}]"
-    ) from None
+        raise P3POError(_with_cause(
+            f"could not load the {backend} model{part} from the local directory {model_id}: pass a complete copy "
+            f"with {flag}=/path", err
+        )) from None
+    raise P3POError(_with_cause(
+        f"the {backend} weights '{model_id}'{part} are not reachable (offline, not cached): run once with "
+        f"network to download them, or pass a local copy with {flag}=/path", err
+    )) from None
+
+
+def _with_cause(message: str, err: BaseException, limit: int = MESSAGE_LIMIT) -> str:
+    """The message, and as much of the underlying error as fits in one printed line of `limit`."""
+    room = limit - len("error: ") - len(message) - len(" []")
+    return message if room < 20 else f"{message} [{_one_line(err, room)}]"

@@ -30,7 +30,8 @@ from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.correspondence import make_correspondence
 from lerobot_p3po.depth import make_depth
 from lerobot_p3po.tracking import make_tracker
-from lerobot_p3po.correspondence.features import cosine_map, match_features, require, sample_features
+from lerobot_p3po.correspondence.features import cosine_map, match_features, sample_features
+from lerobot_p3po.pretrained import require
 from lerobot_p3po.correspondence.dift import DIFTOptions
 from lerobot_p3po.correspondence.dinov2 import DINOv2Options
 from lerobot_p3po.depth.depth_anything import DepthAnythingOptions
@@ -183,12 +184,7 @@ def test_dift_rejects_bad_options_in_one_line(tiny_sd, small_dift):
         make_correspondence(
             "dift",
             annotation(textured()),
-            model_id=str(tiny_sd),
-            t=50,
-            up_ft_index=9,
-            ensemble_size=1,
-            prompt="",
-            device="cpu",
+            {"model_id": str(tiny_sd), "t": 50, "up_ft_index": 9, "ensemble_size": 1, "prompt": "", "device": "cpu"},
         )
     assert_one_line(e, "--dift.up_ft_index")
 
