@@ -21,14 +21,13 @@ import numpy as np
 import torch
 
 from lerobot_p3po.correspondence.features import (
+    FeatureCorrespondence,
     image_to_tensor,
-    match_features,
     reference_of,
-    sample_features,
     work_size,
 )
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.pretrained import check_image, from_pretrained, require
+from lerobot_p3po.pretrained import from_pretrained, require
 
 MIN_SIDE = 512  # SD's training scale; the official code ran on 512x512 frames
 MULTIPLE = 64  # VAE /8, then the UNet's three /2 levels
@@ -138,18 +137,13 @@ class DIFTOptions:
     """torch device of the model."""
 
 
-class DIFTCorrespondence:
+class DIFTCorrespondence(FeatureCorrespondence):
     """Correspondence(annotation, DIFTOptions)(image) -> (K, 2) float pixels."""
 
     Options = DIFTOptions
 
     def __init__(self, annotation, options: DIFTOptions | None = None):
         o = options or DIFTOptions()
-        ref_image, points = reference_of(annotation)
-        self.featurizer = DIFTFeaturizer(o.model_id, o.t, o.up_ft_index, o.ensemble_size, o.prompt, o.device)
-        self.reference_features = self.featurizer(ref_image)
-        self.reference_vectors = sample_features(self.reference_features, points, ref_image.shape[:2])
-
-    def __call__(self, image: np.ndarray) -> np.ndarray:
-        image = check_image(image)
-        return match_features(self.reference_vectors, self.featurizer(image), image.shape[:2])
+        reference_of(annotation)  # fail on a missing reference image before loading any weights
+        super().__init__(annotation, DIFTFeaturizer(o.model_id, o.t, o.up_ft_index, o.ensemble_size, o.prompt,
+                                                    o.device))

@@ -15,13 +15,12 @@ import numpy as np
 import torch
 
 from lerobot_p3po.correspondence.features import (
+    FeatureCorrespondence,
     image_to_tensor,
-    match_features,
     reference_of,
-    sample_features,
     work_size,
 )
-from lerobot_p3po.pretrained import check_image, from_pretrained, require
+from lerobot_p3po.pretrained import from_pretrained, require
 
 MIN_SIDE = 448  # twice DINOv2's 224 training crop: 7 px feature cells on a 224 px frame
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -63,18 +62,12 @@ class DINOv2Options:
     """torch device of the model."""
 
 
-class DINOv2Correspondence:
+class DINOv2Correspondence(FeatureCorrespondence):
     """Correspondence(annotation, DINOv2Options)(image) -> (K, 2) float pixels."""
 
     Options = DINOv2Options
 
     def __init__(self, annotation, options: DINOv2Options | None = None):
         o = options or DINOv2Options()
-        ref_image, points = reference_of(annotation)
-        self.featurizer = DINOv2Featurizer(o.model_id, o.device)
-        self.reference_features = self.featurizer(ref_image)
-        self.reference_vectors = sample_features(self.reference_features, points, ref_image.shape[:2])
-
-    def __call__(self, image: np.ndarray) -> np.ndarray:
-        image = check_image(image)
-        return match_features(self.reference_vectors, self.featurizer(image), image.shape[:2])
+        reference_of(annotation)  # fail on a missing reference image before loading any weights
+        super().__init__(annotation, DINOv2Featurizer(o.model_id, o.device))

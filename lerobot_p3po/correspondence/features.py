@@ -97,3 +97,18 @@ def work_size(height: int, width: int, multiple: int, min_side: int) -> tuple[in
     multiple of `multiple` (at least one)."""
     s = max(1.0, min_side / min(height, width))
     return tuple(max(multiple, int(side * s / multiple + 0.5) * multiple) for side in (height, width))
+
+
+class FeatureCorrespondence:
+    """Correspondence by a featurizer (image -> (C, h, w) features): the reference vectors are read
+    once at the annotated points; each new image's points are their best matches."""
+
+    def __init__(self, annotation, featurizer):
+        ref_image, points = reference_of(annotation)
+        self.featurizer = featurizer
+        self.reference_features = featurizer(ref_image)
+        self.reference_vectors = sample_features(self.reference_features, points, ref_image.shape[:2])
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        image = check_image(image)
+        return match_features(self.reference_vectors, self.featurizer(image), image.shape[:2])
