@@ -134,7 +134,8 @@ class PointLifter:
         an occluder) are lifted at the prediction, not at what the pixel shows.
         """
         if intrinsics is None:
-            raise P3POError("lifting to 3D needs camera intrinsics: pass --intrinsics or use --depth=none")
+            raise P3POError("lifting to 3D needs camera intrinsics: record them in the camera's info, or use "
+                            "--depth=none")
         k = np.asarray(intrinsics, dtype=np.float64).reshape(3, 3)
         t = None if world_from_camera is None else np.asarray(world_from_camera, np.float64).reshape(4, 4)
         # On an edge, a tracked point stays on the surface it was on; a new one takes its object's.

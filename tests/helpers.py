@@ -21,10 +21,11 @@ K, A = 4, 4
 LANDMARKS = ["cube_top_center", "cube_top_corner_pp", "left_fingertip", "right_fingertip"]
 
 
-def run(cmd: list[str], timeout: float = 300, env: dict | None = None) -> subprocess.CompletedProcess:
+def run(cmd: list[str], timeout: float = 300, env: dict | None = None, cwd: Path | None = None
+        ) -> subprocess.CompletedProcess:
     """A command line of the product (or LeRobot's), offline, output captured."""
     return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env or ENV, timeout=timeout,
-                          check=False)
+                          check=False, cwd=cwd)
 
 
 def run_ok(cmd: list[str], timeout: float = 300, env: dict | None = None) -> subprocess.CompletedProcess:
