@@ -11,6 +11,10 @@ Writes <out>/<name>_success.mp4, <name>_failure.mp4 and a contact sheet <name>_r
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # this script renders the sim: headless GL, before MuJoCo loads
+
 import argparse
 import json
 from pathlib import Path

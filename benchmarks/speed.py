@@ -13,6 +13,10 @@
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # this script renders the sim: headless GL, before MuJoCo loads
+
 import argparse
 import statistics
 import time
@@ -36,6 +40,7 @@ def p3po_policy() -> P3POPolicy:
         output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(A,))},
         device="cpu",
     )
+    cfg.resolve_history(fps=15)  # the sim's fps: what lerobot-train derives from the dataset
     return P3POPolicy(cfg)
 
 
@@ -129,10 +134,11 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     b, t_obs, c = a.batch, 10, 10
     pol = p3po_policy()
+    n_act = len(pol.config.action_offsets)  # the history's span plus a chunk
     p_batch = {
         "observation.keypoints": torch.randn(b, t_obs, 3 * K),
-        "action": torch.randn(b, t_obs - 1 + c, A),
-        "action_is_pad": torch.zeros(b, t_obs - 1 + c, dtype=torch.bool),
+        "action": torch.randn(b, n_act, A),
+        "action_is_pad": torch.zeros(b, n_act, dtype=torch.bool),
     }
     p_rate = train_rate(pol, p_batch, a.steps * 10)
     p_rate_amp = train_rate(p3po_policy(), p_batch, a.steps * 10, amp=True)

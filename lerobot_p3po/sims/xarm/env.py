@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 
 from lerobot_p3po import geometry
+from lerobot_p3po.errors import P3POError
 from lerobot_p3po.sims.xarm.scene import (
     CUBE_DEFAULT_XY,
     GRIPPER_DEFAULT_POS,
@@ -225,7 +226,13 @@ class XarmLiftEnv(gym.Env):
     # ---- rendering -----------------------------------------------------------------------------
     def _render_rgb_depth(self, with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            try:
+                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            except mujoco.FatalError:  # MuJoCo chose its GL backend when imported, and none works here
+                raise P3POError(
+                    "MuJoCo has no OpenGL context: set MUJOCO_GL=egl (headless) before MuJoCo is imported, or "
+                    "make the env through --env.type=xarm (its --env.mujoco_gl does that)"
+                ) from None
         r = self._renderer
         r.update_scene(self.data, camera=self._cam)
         rgb = r.render().copy()
