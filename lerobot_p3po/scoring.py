@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.dataset.columns import (
@@ -27,6 +26,9 @@ from lerobot_p3po.dataset.columns import (
     KEYPOINTS_VISIBLE,
     LANDMARKS_PX,
     LANDMARKS_VISIBLE,
+    landmark_names,
+    read_columns,
+    read_info,
 )
 from lerobot_p3po.errors import P3POError, parse_flags
 from lerobot_p3po.sims.xarm.expert import episode_phases
@@ -47,27 +49,14 @@ class ScoreConfig:
 
 
 def load_columns(root: Path) -> tuple[dict, dict[str, np.ndarray]]:
-    info_path = root / "meta" / "info.json"
-    if not info_path.is_file():
-        raise P3POError(f"{root} is not a LeRobot dataset (no meta/info.json): pass --dataset.root=DST_DIR")
-    info = json.loads(info_path.read_text())
-    feats = info["features"]
+    feats = read_info(root, "pass --dataset.root=DST_DIR")["features"]
     need = [KEYPOINTS_2D, KEYPOINTS_VISIBLE]
     if any(k not in feats for k in need):
         raise P3POError(f"{root} has no keypoint columns: run `lerobot-p3po propagate` first")
     if LANDMARKS_PX not in feats:
         raise P3POError(f"{root} has no ground-truth landmarks: score-keypoints needs a sim dataset")
-    cols = [*need, LANDMARKS_PX, LANDMARKS_VISIBLE, "action", "episode_index",
-            "frame_index"]
-    files = sorted((root / "data").glob("*/*.parquet"))
-    table = pq.read_table(files, columns=cols) if len(files) == 1 else None
-    if table is None:
-        import pyarrow as pa
-
-        table = pa.concat_tables([pq.read_table(f, columns=cols) for f in files])
-    data = {c: np.stack(table.column(c).to_numpy(zero_copy_only=False)) if c not in ("episode_index", "frame_index")
-            else table.column(c).to_numpy() for c in cols}
-    return feats, data
+    return feats, read_columns(root, [*need, LANDMARKS_PX, LANDMARKS_VISIBLE, "action", "episode_index",
+                                      "frame_index"])
 
 
 def match_landmarks(feats: dict) -> tuple[Annotation, list[int]]:
@@ -79,7 +68,7 @@ def match_landmarks(feats: dict) -> tuple[Annotation, list[int]]:
         raise P3POError(
             "the annotation names no ground-truth landmarks: annotate with --from_landmarks=... to score"
         )
-    names = [n.rsplit(".", 1)[0] for n in feats[LANDMARKS_PX]["names"][::2]]
+    names = landmark_names(feats)
     missing = [n for n in ann.landmarks if n not in names]
     if missing:
         raise P3POError(f"landmarks {missing} are not in this dataset's ground truth ({names})")

@@ -8,7 +8,6 @@ points-only keypoint dataset has no video: pass the dataset it was propagated fr
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,7 +20,9 @@ from lerobot_p3po.dataset.columns import (
     KEYPOINTS_2D,
     KEYPOINTS_VISIBLE,
     LANDMARKS_PX,
+    landmark_names,
     read_columns,
+    read_info,
 )
 from lerobot_p3po.errors import P3POError, parse_flags
 
@@ -47,20 +48,13 @@ class VisualizeConfig:
     show_ground_truth: bool = True  # crosses at the sim's landmarks, when present
 
 
-def _info(root: Path) -> dict:
-    path = root / "meta" / "info.json"
-    if not path.is_file():
-        raise P3POError(f"{root} is not a LeRobot dataset (no meta/info.json): pass --dataset.root=DST_DIR")
-    return json.loads(path.read_text())
-
-
 def decode_episode(root: Path, camera: str, episode: int) -> np.ndarray:
     """(T, H, W, 3) uint8 frames of one episode of the dataset at `root`."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lerobot_p3po.dataset.frames import episode_frames
 
-    info = _info(root)
+    info = read_info(root, "pass --dataset.root=DST_DIR")
     if info["features"].get(camera, {}).get("dtype") not in ("video", "image"):
         cams = [k for k, f in info["features"].items() if f["dtype"] in ("video", "image")]
         raise P3POError(f"{root} has no camera '{camera}' (cameras: {cams or 'none'}): pass --source_root=SRC_DIR"
@@ -78,7 +72,7 @@ def ground_truth_columns(feats: dict, ann_dict: dict) -> list[int] | None:
     names = ann_dict.get("landmarks")
     if not names or LANDMARKS_PX not in feats:
         return None
-    have = [n.rsplit(".", 1)[0] for n in feats[LANDMARKS_PX]["names"][::2]]
+    have = landmark_names(feats)
     return [have.index(n) for n in names] if set(names) <= set(have) else None
 
 
@@ -123,7 +117,7 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
 
 def visualize(cfg: VisualizeConfig) -> Path:
     root = Path(cfg.dataset.root)
-    info = _info(root)
+    info = read_info(root, "pass --dataset.root=DST_DIR")
     feats = info["features"]
     if KEYPOINTS_2D not in feats or KEYPOINTS_VISIBLE not in feats:
         raise P3POError(f"{root} has no keypoint columns: run `lerobot-p3po propagate` first")

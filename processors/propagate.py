@@ -46,6 +46,8 @@ from lerobot_p3po.dataset.columns import (
     KEYPOINTS_2D,
     KEYPOINTS_VISIBLE,
     keypoint_features,
+    read_columns,
+    read_info,
     write_column_stats,
 )
 from lerobot_p3po.dataset.frames import episode_frames
@@ -105,13 +107,6 @@ def pipeline_settings(cfg: PropagateConfig) -> PipelineSettings:
     ).validate()
 
 
-def _read_info(root: Path) -> dict:
-    path = root / "meta" / "info.json"
-    if not path.is_file():
-        raise P3POError(f"{root} is not a LeRobot dataset (no meta/info.json): check --dataset.root")
-    return json.loads(path.read_text())
-
-
 def check_inputs(cfg: PropagateConfig) -> tuple[Path, Path, dict, Annotation, PipelineSettings, str]:
     if not cfg.dataset.root:
         raise P3POError("pass --dataset.root=SRC_DIR (the dataset to propagate the points onto)")
@@ -120,7 +115,7 @@ def check_inputs(cfg: PropagateConfig) -> tuple[Path, Path, dict, Annotation, Pi
     if not cfg.annotation:
         raise P3POError("pass --annotation=FILE (made with `lerobot-p3po annotate`)")
     src, dst = Path(cfg.dataset.root).resolve(), Path(cfg.output.root).resolve()
-    info = _read_info(src)
+    info = read_info(src, "check --dataset.root")
     if dst == src or src in dst.parents:
         raise P3POError(f"--output.root={dst} is inside the source dataset: write the keypoints elsewhere")
     if dst.exists():
@@ -180,18 +175,6 @@ def propagate_episode(pipe: KeypointPipeline, rgb, depth, intrinsics, extrinsics
         vis.append(fr.visible)
     return {"keypoints": np.stack(k3).astype(np.float32), "keypoints_2d": np.stack(k2).astype(np.float32),
             "visible": np.stack(vis).astype(np.float32)}
-
-
-def _row_order(root: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(episode_index, frame_index) of every row, in the order dataset_tools copies them."""
-    import pyarrow.parquet as pq
-
-    eps, frames = [], []
-    for f in sorted((root / "data").glob("*/*.parquet")):
-        t = pq.read_table(f, columns=["episode_index", "frame_index"])
-        eps.append(t.column("episode_index").to_numpy())
-        frames.append(t.column("frame_index").to_numpy())
-    return np.concatenate(eps), np.concatenate(frames)
 
 
 def write_card(root: Path, cfg: PropagateConfig, ann: Annotation, settings: PipelineSettings, info: dict,
@@ -276,7 +259,8 @@ def propagate(cfg: PropagateConfig) -> Path:
         tmp.replace(out)
 
     # Assemble: the cached episodes as columns, in the source's row order.
-    eps, frames = _row_order(src)
+    rows = read_columns(src, ["episode_index", "frame_index"])  # the row order dataset_tools copies
+    eps, frames = rows["episode_index"], rows["frame_index"]
     per_ep = {ep: dict(np.load(cache / f"episode_{ep:06d}.npz")) for ep in episodes}
     for ep, r in per_ep.items():
         n = int((eps == ep).sum())

@@ -12,10 +12,13 @@ copies both into its checkpoint, so deployment needs no other flag.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+
+from lerobot_p3po.errors import P3POError
 
 KEYPOINTS = "observation.keypoints"
 KEYPOINTS_2D = "observation.keypoints_2d"
@@ -58,6 +61,19 @@ def write_column_stats(root: Path, values: dict[str, np.ndarray], feats: dict[st
     stats = load_stats(root) or {}
     stats.update(aggregate_stats(ep_stats))
     write_stats(stats, root)
+
+
+def read_info(root: Path, fix: str = "pass --dataset.root=DIR") -> dict:
+    """meta/info.json of the dataset at `root`; a one-line error ending in `fix` when there is none."""
+    path = Path(root) / "meta" / "info.json"
+    if not path.is_file():
+        raise P3POError(f"{root} is not a LeRobot dataset (no meta/info.json): {fix}")
+    return json.loads(path.read_text())
+
+
+def landmark_names(features: dict) -> list[str]:
+    """The sim's ground-truth landmarks in the order of observation.landmarks_px (names `<name>.u/.v`)."""
+    return [n.rsplit(".", 1)[0] for n in features[LANDMARKS_PX]["names"][::2]]
 
 
 def read_columns(root: Path, columns: list[str]) -> dict[str, np.ndarray]:
