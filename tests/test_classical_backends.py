@@ -103,4 +103,4 @@ def test_options_are_checked_per_stage(reference):
         make_tracker("classical", reference, {"num_scales": 9})  # a correspondence option, not the tracker's
     corr = make_correspondence("classical", reference, {"num_scales": 9})
     assert len(corr.scales) == 9
-    assert make_tracker("classical", reference, {"search_px": 4}).search_px == 4
+    assert make_tracker("classical", reference, {"search_px": 4}).options.search_px == 4

@@ -46,11 +46,13 @@ class TrainingFrames:
         self.row_of = torch.full((int(index.max()) + 1,), -1, dtype=torch.long)
         self.row_of[torch.as_tensor(index)] = torch.arange(len(index))
         # Each frame's episode bounds [start, end) in absolute indices: history queries stop there.
-        start, end = np.empty_like(index), np.empty_like(index)
-        for e in np.unique(episode):
-            m = episode == e
-            start[m], end[m] = index[m].min(), index[m].max() + 1
-        self.start, self.end = torch.as_tensor(start), torch.as_tensor(end)
+        # One pass over the rows (a dataset may hold thousands of episodes).
+        _, ep = np.unique(episode, return_inverse=True)
+        lo = np.full(ep.max() + 1, np.iinfo(np.int64).max)
+        hi = np.full(ep.max() + 1, -1)
+        np.minimum.at(lo, ep, index)
+        np.maximum.at(hi, ep, index)
+        self.start, self.end = torch.as_tensor(lo[ep]), torch.as_tensor(hi[ep] + 1)
 
     @classmethod
     def from_meta(cls, meta, keys: list[str]) -> TrainingFrames:

@@ -173,15 +173,11 @@ class ClassicalTracker:
     Options = ClassicalTrackerOptions
 
     def __init__(self, annotation, options: ClassicalTrackerOptions | None = None):
-        self.options = o = options or ClassicalTrackerOptions()
+        self.options = options or ClassicalTrackerOptions()
         self.groups = group_points(
             annotation.points_array, tuple(annotation.image_size), getattr(annotation, "object_ids", None)
         )
         self.num_points = annotation.num_points
-        self.search_px, self.scale_step, self.refine_px = o.search_px, o.scale_step, o.refine_px
-        self.point_radius, self.max_samples = o.point_radius, o.max_samples
-        self.robust_sigma, self.scale_margin, self.scale_every = o.robust_sigma, o.scale_margin, max(1, o.scale_every)
-        self.refine_score, self.visible_score, self.lost_score = o.refine_score, o.visible_score, o.lost_score
         self._objects: list[_Object] = []
 
     def init(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -191,7 +187,8 @@ class ClassicalTracker:
         h, w = image.shape[:2]
         pts = np.clip(pts, 0, np.float32([w - 1, h - 1]))  # an object's model is learned from pixels inside the image
         lab = to_lab(image)
-        self._objects = [_Object(lab, pts, idx, self.point_radius, self.max_samples)
+        opt = self.options
+        self._objects = [_Object(lab, pts, idx, opt.point_radius, opt.max_samples)
                          for idx in self.groups]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
@@ -205,7 +202,8 @@ class ClassicalTracker:
         """Matching channels on a crop around the object's reachable placements; None once the
         object's box has left the image (the crop would hold nothing of it, or be empty)."""
         h, w = image.shape[:2]
-        m = self.search_px + self.refine_px + self.point_radius + 3
+        opt = self.options
+        m = opt.search_px + opt.refine_px + opt.point_radius + 3
         sw, sh = o.size[0] * o.scale, o.size[1] * o.scale
         if o.origin[0] + sw <= 0 or o.origin[1] + sh <= 0 or o.origin[0] >= w or o.origin[1] >= h:
             return None
@@ -217,7 +215,8 @@ class ClassicalTracker:
     def track(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not self._objects:
             raise P3POError("ClassicalTracker.track called before init")
-        sig = self.robust_sigma
+        opt = self.options
+        sig = opt.robust_sigma
         self._frame += 1
         for o in self._objects:
             crop = None if o.flat else self._channels(image, o)
@@ -229,18 +228,18 @@ class ClassicalTracker:
             best = (origin, -np.inf, o.scale)
             # The current scale first: another scale must beat it clearly (no drift under occlusion).
             scales = [o.scale]
-            if self._frame % self.scale_every == 0:  # apparent size changes slowly: look every few frames
-                scales += [o.scale * (1 - self.scale_step), o.scale * (1 + self.scale_step)]
+            if self._frame % max(1, opt.scale_every) == 0:  # size changes slowly: look every few frames
+                scales += [o.scale * (1 - opt.scale_step), o.scale * (1 + opt.scale_step)]
             for s in scales:
-                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, self.search_px, sig)
+                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig)
                 if border:  # moved further than the window: look once more around the new spot
-                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, self.search_px, sig)
-                if sc > best[1] + (0.0 if s == o.scale else self.scale_margin):
+                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig)
+                if sc > best[1] + (0.0 if s == o.scale else opt.scale_margin):
                     best = (org, sc, s)
             org, sc, s = best
             if o.init_score is None:
                 o.init_score = max(sc, 1e-3)
-            if sc < self.lost_score * o.init_score:
+            if sc < opt.lost_score * o.init_score:
                 # The object is gone (fully occluded or out of view): hold it, flag its points.
                 self.visible[o.index] = False
                 continue
@@ -249,11 +248,11 @@ class ClassicalTracker:
             norm = float(sum(1 for c in o.ch_weights if c))
             for j, (patch, prep) in enumerate(o.patches):
                 pred = org + s * o.points_rel[j]
-                p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, self.refine_px)
-                q = p if psc >= self.refine_score * norm else pred
+                p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, opt.refine_px)
+                q = p if psc >= opt.refine_score * norm else pred
                 self.points[o.index[j]] = q + off
                 self.patch_score[o.index[j]] = psc
-                self.visible[o.index[j]] = psc >= self.visible_score * norm
+                self.visible[o.index[j]] = psc >= opt.visible_score * norm
         # An object may move partly out of view: its points outside the image are not visible and
         # are reported on the image border (the tracking state keeps where they really are).
         h, w = image.shape[:2]
