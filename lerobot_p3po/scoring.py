@@ -6,8 +6,8 @@ median and 90th-percentile pixel error and the shares within 3 and 5 px. TAP-Vid
 (Doersch et al. 2022): delta_avg (share of visible points within 1, 2, 4, 8, 16 px, averaged),
 occlusion accuracy of the visibility flags over all frames, and average Jaccard. The first frame of
 each episode (correspondence only, the annotated episode excluded) is reported separately, and
-every figure per point and per episode phase (approach: gripper open; grasp: the first 40 steps
-of closing; lift: after).
+every figure per point and, on the xArm sim, per episode phase (approach: gripper open; grasp: the
+first 40 steps of closing; lift: after).
 """
 
 from __future__ import annotations
@@ -100,6 +100,10 @@ def metrics(err: np.ndarray, gt_vis: np.ndarray, pred_vis: np.ndarray) -> dict[s
     return out
 
 
+def _robot_type(root: Path) -> str | None:
+    return json.loads((Path(root) / "meta/info.json").read_text()).get("robot_type")
+
+
 def score(root: Path) -> dict:
     feats, d = load_columns(root)
     ann, lm = match_landmarks(feats)
@@ -112,11 +116,12 @@ def score(root: Path) -> dict:
     res: dict = {"overall": metrics(err, gt_vis, pred_vis), "points": {}, "phases": {}}
     for i, label in enumerate(ann.labels):
         res["points"][f"{label} ({ann.landmarks[i]})"] = metrics(err[:, i], gt_vis[:, i], pred_vis[:, i])
-    ph = episode_phases(d["action"], d["episode_index"])
-    for name in ("approach", "grasp", "lift"):
-        m = ph == name
-        if m.any():
-            res["phases"][name] = metrics(err[m], gt_vis[m], pred_vis[m])
+    if _robot_type(root) == "xarm7":  # the phases of the xArm sim's expert
+        ph = episode_phases(d["action"], d["episode_index"])
+        for name in ("approach", "grasp", "lift"):
+            m = ph == name
+            if m.any():
+                res["phases"][name] = metrics(err[m], gt_vis[m], pred_vis[m])
     first = (d["frame_index"] == 0) & (d["episode_index"] != ann.episode)
     if first.any():
         res["first_frame"] = metrics(err[first], gt_vis[first], pred_vis[first])

@@ -1,18 +1,24 @@
-"""`lerobot-p3po record`: scripted-expert demonstrations of the xArm sim as a LeRobotDataset v3.
+"""`lerobot-p3po record`: scripted-expert demonstrations of a sim as a LeRobotDataset v3.
 
     lerobot-p3po record --env.type=xarm --dataset.repo_id=local/xarm_lift --dataset.root=DIR \
         --num_episodes=30 --seed=0 [--env.cube_rgba='[0.6,0.2,0.7,1]' --env.num_distractors=2 ...]
+    lerobot-p3po record --env.type=metaworld --env.task=metaworld-pick-place-v3 ...   (LeRobot's own env)
+    lerobot-p3po record --env.type=metaworld_rgbd --env.task=... --env.observation_height=224 ...
 
 Episode i is the expert's rollout from env seed `seed + j` (j counts attempts); an attempt the
-expert fails is not recorded and is logged. The dataset is assembled under `<root>.partial` and
-renamed to `<root>` only when complete, so an interrupted run never leaves a dataset that looks
-finished.
+expert fails is not recorded and is logged. `observation.image`, `observation.state` and `action`
+are what lerobot-eval feeds a policy from the same env and seed (for MetaWorld: LeRobot's wrapper,
+camera and flips; MetaWorld's own scripted expert acts). Every frame also carries the sim's
+ground-truth landmarks, and depth and calibration where the env renders them. The dataset is
+assembled under `<root>.partial` and renamed to `<root>` only when complete, so an interrupted run
+never leaves a dataset that looks finished.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,6 +29,7 @@ from tqdm import tqdm
 
 from lerobot_p3po.dataset.columns import LANDMARKS_3D, LANDMARKS_PX, LANDMARKS_VISIBLE
 from lerobot_p3po.errors import P3POError, parse_flags
+from lerobot_p3po.sims.metaworld.config import MetaworldRGBDEnv, check_task, require_metaworld
 from lerobot_p3po.sims.xarm import XarmEnv
 
 log = logging.getLogger("lerobot_p3po.sims.record")
@@ -39,44 +46,88 @@ class DatasetRecordConfig:
 
 @dataclass
 class RecordConfig:
-    env: EnvConfig = field(default_factory=XarmEnv)  # --env.type=xarm and its variant flags
+    env: EnvConfig = field(default_factory=XarmEnv)  # --env.type=xarm | metaworld | metaworld_rgbd and their flags
     dataset: DatasetRecordConfig = field(default_factory=DatasetRecordConfig)
     num_episodes: int = 30
     seed: int = 0  # env seed of the first attempt; later attempts use seed+1, seed+2, ...
     max_failures: int = 20  # give up after this many failed expert attempts
 
 
-def dataset_features(env, use_videos: bool) -> dict:
-    from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES
+@dataclass
+class Sim:
+    """What the recorder needs of a sim: the env, its expert and how to describe its frames."""
 
+    env: object  # .height, .width, .task_description; .intrinsics / .world_from_camera with depth
+    run_expert_episode: object  # (env, seed, max_steps, on_step) -> (success, steps)
+    landmark_names: tuple[str, ...]
+    has_depth: bool
+    robot_type: str
+    max_steps: int
+    depth_max_m: float  # top of the depth encoder's range
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...] = ("dx", "dy", "dz", "gripper")
+    landmark_index: list[int] | None = None  # the env's landmarks this task has (None: all)
+
+
+def open_sim(env_cfg: EnvConfig) -> Sim:
+    """The recorder's view of --env.type=xarm, metaworld (LeRobot's) or metaworld_rgbd."""
+    from lerobot.envs.configs import MetaworldEnv
+
+    if isinstance(env_cfg, XarmEnv):
+        env_cfg.use_gl_backend()  # before MuJoCo is imported
+        from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
+        from lerobot_p3po.sims.xarm.expert import run_expert_episode
+
+        env = XarmLiftEnv(**env_cfg.env_kwargs())
+        return Sim(env, run_expert_episode, LANDMARK_NAMES, env.render_depth, "xarm7", env_cfg.episode_length,
+                   # the table at ~1 m, the floor up to the far clip; log quantisation keeps ~1 mm at the table
+                   float(env.depth_far), ("eef.x", "eef.y", "eef.z", "gripper"))
+    if isinstance(env_cfg, MetaworldEnv | MetaworldRGBDEnv):
+        require_metaworld()
+        from lerobot_p3po.sims.metaworld.env import DEPTH_FAR_M, LANDMARK_NAMES, MetaworldSim
+        from lerobot_p3po.sims.metaworld.expert import run_expert_episode
+
+        if isinstance(env_cfg, MetaworldRGBDEnv):
+            env = env_cfg.make_env()
+        else:  # LeRobot's stock env, as lerobot-eval builds it (480 px, no depth)
+            os.environ.setdefault("MUJOCO_GL", "egl")
+            env = MetaworldSim(check_task(env_cfg.task))
+        # Only the landmarks this task has become columns (object_2 exists on two-object tasks only).
+        env.reset(seed=0)
+        have = [i for i, p in enumerate(env.landmarks_world()) if np.isfinite(p).all()]
+        return Sim(env, run_expert_episode, tuple(LANDMARK_NAMES[i] for i in have), env.with_depth, "sawyer",
+                   env._max_episode_steps, DEPTH_FAR_M, ("hand.x", "hand.y", "hand.z", "gripper_distance"),
+                   landmark_index=have)
+    raise P3POError(f"no scripted expert for --env.type={env_cfg.type}: use xarm, metaworld or metaworld_rgbd")
+
+
+def dataset_features(sim: Sim, use_videos: bool) -> dict:
+    env, names = sim.env, sim.landmark_names
     h, w = env.height, env.width
-    cam = {
-        "camera_intrinsics": env.intrinsics.round(6).tolist(),
-        "camera_extrinsics": env.world_from_camera.round(6).tolist(),
-        "camera_model": "pinhole",
-        "camera_convention": "opencv (x right, y down, z forward); extrinsics are world_from_camera",
-    }
     visual = "video" if use_videos else "image"
+    image = {"dtype": visual, "shape": (h, w, 3), "names": ["height", "width", "channels"]}
+    cam = {}
+    if sim.has_depth:  # the envs that render depth also know their calibration
+        cam = {
+            "camera_intrinsics": env.intrinsics.round(6).tolist(),
+            "camera_extrinsics": env.world_from_camera.round(6).tolist(),
+            "camera_model": "pinhole",
+            "camera_convention": "opencv (x right, y down, z forward); extrinsics are world_from_camera",
+        }
+        image["info"] = cam
     feats = {
-        "observation.image": {"dtype": visual, "shape": (h, w, 3), "names": ["height", "width", "channels"],
-                              "info": cam},
-        "observation.state": {"dtype": "float32", "shape": (4,), "names": ["eef.x", "eef.y", "eef.z", "gripper"]},
-        "action": {"dtype": "float32", "shape": (4,), "names": ["dx", "dy", "dz", "gripper"]},
+        "observation.image": image,
+        "observation.state": {"dtype": "float32", "shape": (4,), "names": list(sim.state_names)},
+        "action": {"dtype": "float32", "shape": (len(sim.action_names),), "names": list(sim.action_names)},
         LANDMARKS_PX: {
-            "dtype": "float32",
-            "shape": (2 * len(LANDMARK_NAMES),),
-            "names": [f"{n}.{c}" for n in LANDMARK_NAMES for c in ("u", "v")],
+            "dtype": "float32", "shape": (2 * len(names),), "names": [f"{n}.{c}" for n in names for c in ("u", "v")],
         },
-        LANDMARKS_VISIBLE: {
-            "dtype": "float32", "shape": (len(LANDMARK_NAMES),), "names": list(LANDMARK_NAMES),
-        },
+        LANDMARKS_VISIBLE: {"dtype": "float32", "shape": (len(names),), "names": list(names)},
         LANDMARKS_3D: {
-            "dtype": "float32",
-            "shape": (3 * len(LANDMARK_NAMES),),
-            "names": [f"{n}.{c}" for n in LANDMARK_NAMES for c in ("x", "y", "z")],
+            "dtype": "float32", "shape": (3 * len(names),), "names": [f"{n}.{c}" for n in names for c in "xyz"],
         },
     }
-    if env.render_depth:
+    if sim.has_depth:
         feats["observation.depth"] = {
             "dtype": visual, "shape": (h, w, 1), "names": ["height", "width", "channels"],
             "info": {"is_depth_map": True, **cam},
@@ -84,14 +135,18 @@ def dataset_features(env, use_videos: bool) -> dict:
     return feats
 
 
-def _frame(obs: dict, action: np.ndarray, task: str) -> dict:
+def _frame(obs: dict, action: np.ndarray, task: str, index: list[int] | None) -> dict:
+    def pick(key: str, width: int) -> np.ndarray:
+        a = np.asarray(obs[key], np.float32).reshape(-1, width)
+        return (a if index is None else a[index]).ravel()
+
     frame = {
         "observation.image": obs["pixels"],
-        "observation.state": obs["agent_pos"].astype(np.float32),
+        "observation.state": np.asarray(obs["agent_pos"], np.float32),
         "action": action.astype(np.float32),
-        LANDMARKS_PX: obs["landmarks_px"].astype(np.float32),
-        LANDMARKS_VISIBLE: obs["landmarks_visible"].astype(np.float32),
-        LANDMARKS_3D: obs["landmarks_3d"].astype(np.float32),
+        LANDMARKS_PX: pick("landmarks_px", 2),
+        LANDMARKS_VISIBLE: pick("landmarks_visible", 1),
+        LANDMARKS_3D: pick("landmarks_3d", 3),
         "task": task,
     }
     if "depth" in obs:
@@ -103,8 +158,6 @@ def record(cfg: RecordConfig) -> Path:
     from lerobot.configs.video import DepthEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    if not isinstance(cfg.env, XarmEnv):
-        raise P3POError(f"the scripted expert exists for --env.type=xarm only, not {cfg.env.type}")
     if cfg.num_episodes < 1:
         raise P3POError(f"--num_episodes={cfg.num_episodes}: record at least one episode")
     root = Path(cfg.dataset.root or Path("outputs/datasets") / cfg.dataset.repo_id)
@@ -112,37 +165,31 @@ def record(cfg: RecordConfig) -> Path:
         if not cfg.dataset.overwrite:
             raise P3POError(f"{root} already exists: choose another --dataset.root or pass --dataset.overwrite=true")
         shutil.rmtree(root)
+    sim = open_sim(cfg.env)
+    env = sim.env
     partial = root.with_name(root.name + ".partial")
     if partial.exists():
         log.warning("removing %s left by an interrupted run", partial)
         shutil.rmtree(partial)
     partial.parent.mkdir(parents=True, exist_ok=True)
-
-    cfg.env.use_gl_backend()  # before MuJoCo is imported
-    from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
-    from lerobot_p3po.sims.xarm.expert import run_expert_episode
-
-    env = XarmLiftEnv(**cfg.env.env_kwargs())
     try:
         ds = LeRobotDataset.create(
             repo_id=cfg.dataset.repo_id,
             fps=cfg.env.fps,
-            features=dataset_features(env, cfg.dataset.use_videos),
+            features=dataset_features(sim, cfg.dataset.use_videos),
             root=partial,
-            robot_type="xarm7",
+            robot_type=sim.robot_type,
             use_videos=cfg.dataset.use_videos,
-            # Depth range of this scene (table ~1 m, floor up to the far clip); log quantisation
-            # keeps ~1 mm resolution at the table.
-            depth_encoder=DepthEncoderConfig(depth_min=0.1, depth_max=float(env.depth_far)),
+            depth_encoder=DepthEncoderConfig(depth_min=0.1, depth_max=sim.depth_max_m),
         )
         seeds, failures, attempt = [], [], 0
         bar = tqdm(total=cfg.num_episodes, desc="recording episodes", unit="ep")
         while len(seeds) < cfg.num_episodes:
             seed = cfg.seed + attempt
             attempt += 1
-            ok, steps = run_expert_episode(
-                env, seed, cfg.env.episode_length,
-                on_step=lambda obs, act: ds.add_frame(_frame(obs, act, env.task_description)),
+            ok, steps = sim.run_expert_episode(
+                env, seed, sim.max_steps,
+                on_step=lambda obs, act: ds.add_frame(_frame(obs, act, env.task_description, sim.landmark_index)),
             )
             if ok:
                 ds.save_episode()
@@ -160,8 +207,8 @@ def record(cfg: RecordConfig) -> Path:
         ds.finalize()
     finally:
         env.close()
-    meta = {"env": asdict(cfg.env) | {"type": "xarm"}, "episode_seeds": seeds, "failed_seeds": failures,
-            "landmark_names": list(LANDMARK_NAMES)}
+    meta = {"env": asdict(cfg.env) | {"type": cfg.env.type}, "episode_seeds": seeds, "failed_seeds": failures,
+            "landmark_names": list(sim.landmark_names)}
     meta["env"].pop("features", None)
     meta["env"].pop("features_map", None)
     (partial / RECORD_META).write_text(json.dumps(meta, indent=2) + "\n")
