@@ -10,7 +10,7 @@ One module or package per stage of the paper's pipeline (§IV):
   pipeline         correspondence -> tracking -> lifting, per frame (propagate and deployment)
   keypoint_source  the camera-to-keypoints step of a deployed policy
   dataset/         keypoint columns, frame decoding, the in-memory training view
-  sims/            simulations (xarm; MetaWorld next): env configs, experts, ground-truth oracles
+  sims/            simulations (xarm, LeRobot's MetaWorld): env configs, experts, ground-truth oracle
   scoring          keypoints against a sim's ground truth (`score-keypoints`)
   visualize        an episode with its tracked points (`visualize`)
   imaging, geometry, pretrained, registry, errors, cli: shared helpers

@@ -6,7 +6,7 @@
 
 `pipeline` runs correspondence (an episode's first frame), tracking and lifting on the camera with
 the same code as `propagate`, one KeypointPipeline per env of the batch. The sims add their
-ground-truth oracles (`landmarks`, lerobot_p3po.sims.xarm.oracle) for upper-bound benchmarks.
+ground-truth oracles (`landmarks`, lerobot_p3po.sims.oracle) for upper-bound benchmarks.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ OBS_INTRINSICS, OBS_EXTRINSICS = "observation.camera_intrinsics", "observation.c
 
 SOURCES = {
     "pipeline": "lerobot_p3po.keypoint_source:CameraKeypoints",
-    "landmarks": "lerobot_p3po.sims.xarm.oracle:LandmarkOracle",
+    "landmarks": "lerobot_p3po.sims.oracle:LandmarkOracle",
 }
 
 

@@ -123,6 +123,11 @@ class PointLifter:
         self._last_3d: np.ndarray | None = None
         self._z: np.ndarray | None = None  # each point's current depth (m)
 
+    def forget(self, index) -> None:
+        """Points that jumped (a re-detected object): their next reading is taken as it is."""
+        if self._z is not None:
+            self._z[np.asarray(index)] = np.nan
+
     def __call__(self, rgb, pts, vis, depth, intrinsics, world_from_camera=None):
         """(K, 2) points and their visibility on this frame -> (K, 3) points (camera frame, or world
         frame when `world_from_camera` is given) and the visibility as depth sees it.
@@ -166,6 +171,7 @@ class PointLifter:
             hidden = np.isfinite(pred) & (nearest < pred - self.occlusion_depth_m)
             vis &= ~hidden
             accept = valid & ~hidden & (np.abs(z - pred) <= MAX_DEPTH_STEP_M)
+            accept |= valid & ~np.isfinite(pred)  # no depth yet (forgotten): the reading as it is
             use = ~accept & np.isfinite(pred)
             self._z = np.where(accept, z, pred)
         if use.any():

@@ -1,8 +1,9 @@
 """The online keypoint pipeline (paper §IV-A), shared by the dataset processor and the policy.
 
 Per episode: the first frame goes through semantic correspondence (annotation -> this scene),
-every later frame through the point tracker, one frame per step, as at deployment. Each frame's
-2D points are lifted to 3D with depth and the camera intrinsics.
+every later frame through the point tracker, one frame per step, as at deployment; an object the
+tracker has lost is looked for again by the correspondence (re-detection). Each frame's 2D points
+are lifted to 3D with depth and the camera intrinsics.
 """
 
 from __future__ import annotations
@@ -41,6 +42,13 @@ class PipelineSettings:
     # With depth, a point is occluded when its 3x3 window is (to its 75th percentile) this much
     # nearer than the depth predicted for it (each point's depth is carried from frame to frame).
     occlusion_depth_m: float = 0.01
+    # Re-detection: an object whose points have all been flagged not visible is looked for again by
+    # the correspondence every `redetect_every` frames (0: never) and restarted where it is found,
+    # if it matches at least `redetect_score` of its first-frame score (backends that report scores
+    # and can restart an object: the classical ones). It recovers objects that jumped (MetaWorld's
+    # reset frame shows some where the previous episode had them), left the view, or were lost.
+    redetect_every: int = 5
+    redetect_score: float = 0.8
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
     options: dict = field(default_factory=dict)
 
@@ -77,6 +85,8 @@ class KeypointPipeline:
         estimated = s.depth not in ("dataset", "none")
         self.depth_model = make_depth(s.depth, annotation, opts.get("depth")) if estimated else None
         self.lifter = PointLifter(self.tracker.groups, s.depth_window, s.occlusion_depth_m)
+        self._redetect = (s.redetect_every > 0 and hasattr(self.tracker, "relocate")
+                          and hasattr(self.correspondence, "last_scores"))
         self._first = True
 
     @property
@@ -86,6 +96,26 @@ class KeypointPipeline:
     def reset(self) -> None:
         self._first = True
         self.lifter.reset()
+
+    def _redetect_lost(self, rgb: np.ndarray, pts: np.ndarray, vis: np.ndarray) -> None:
+        """Looks again for the objects lost for `redetect_every` frames (see PipelineSettings)."""
+        groups = self.tracker.groups
+        for g, idx in enumerate(groups):
+            self._lost[g] = self._lost[g] + 1 if not vis[idx].any() else 0
+        every = self.settings.redetect_every
+        # Due: lost for 1, 1 + every, 1 + 2 every ... frames; never a flat group (nothing to match).
+        due = [g for g, n in enumerate(self._lost) if n and (n - 1) % every == 0 and np.isfinite(self._first_scores[g])]
+        if not due:
+            return
+        found = np.asarray(self.correspondence(rgb), np.float32).reshape(-1, 2)
+        scores = list(self.correspondence.last_scores)
+        for g in due:
+            first, now = self._first_scores[g], scores[g]
+            if np.isfinite(first) and np.isfinite(now) and now >= self.settings.redetect_score * first:
+                self.tracker.relocate(rgb, found[groups[g]], g)
+                self.lifter.forget(groups[g])
+                pts[groups[g]], vis[groups[g]] = found[groups[g]], True
+                self._lost[g] = 0
 
     def __call__(
         self,
@@ -99,12 +129,17 @@ class KeypointPipeline:
         if self._first:
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
-            vis = self.tracker.init(rgb, pts)
+            vis = np.asarray(self.tracker.init(rgb, pts), dtype=bool).reshape(-1)
             self._first = False
+            if self._redetect:
+                self._first_scores = list(self.correspondence.last_scores)
+                self._lost = [0] * len(self.tracker.groups)
         else:
             pts, vis = self.tracker.track(rgb)
-        pts = np.asarray(pts, dtype=np.float32).reshape(-1, 2)
-        vis = np.asarray(vis, dtype=bool).reshape(-1)
+            pts = np.asarray(pts, dtype=np.float32).reshape(-1, 2).copy()
+            vis = np.asarray(vis, dtype=bool).reshape(-1).copy()
+            if self._redetect:
+                self._redetect_lost(rgb, pts, vis)
         s = self.settings
         if s.depth == "none":  # 2D keypoints: (u, v, 0)
             return KeypointFrame(pts, np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1), vis)

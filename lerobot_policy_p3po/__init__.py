@@ -1,6 +1,6 @@
 """LeRobot plugin entry point: LeRobot imports this module at start-up (its name is the
-distribution's name). Importing it registers `--env.type=xarm` and `--policy.type=p3po`, and
-changes nothing else in LeRobot or the process (tests/test_plugin.py)."""
+distribution's name). Importing it registers `--env.type=xarm`, `--env.type=metaworld_rgbd` and
+`--policy.type=p3po`, and changes nothing else in LeRobot or the process (tests/test_plugin.py)."""
 
 import lerobot_p3po.sims.metaworld  # noqa: F401  (registers the metaworld_rgbd env)
 import lerobot_p3po.sims.xarm  # noqa: F401  (registers the xarm env)

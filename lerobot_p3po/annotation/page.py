@@ -186,8 +186,10 @@ def default_labels(n: int) -> list[str]:
     return [f"p{i}" for i in range(n)]
 
 
-def landmark_points(frame: Frame, names_text: str) -> tuple[list[list[float]], list[str]]:
-    """The ground-truth projections of the named landmarks in this frame: a perfect click."""
+def landmark_points(frame: Frame, names_text: str) -> tuple[list[list[float]], list[str], list[int] | None]:
+    """The ground-truth projections of the named landmarks in this frame (a perfect click), their
+    names, and which object each belongs to (the recorder's `landmark_objects`, when it wrote them:
+    points on one object are tracked together, points on different objects apart)."""
     feat = frame.features.get(LANDMARKS_KEY)
     if feat is None or LANDMARKS_KEY not in frame.row:
         raise P3POError(
@@ -215,11 +217,16 @@ def landmark_points(frame: Frame, names_text: str) -> tuple[list[list[float]], l
         hidden = [n for n in wanted if n in vis_names and vis[vis_names.index(n)] < 0.5]
         if hidden:
             log.warning("landmark(s) %s are occluded in frame %d: a person could not click them", hidden, frame.frame)
-    return points, wanted
+    owners = (feat.get("info") or {}).get("landmark_objects")
+    object_ids = None
+    if isinstance(owners, list) and len(owners) == len(available):
+        names = [owners[available.index(n)] for n in wanted]
+        object_ids = [list(dict.fromkeys(names)).index(o) for o in names]
+    return points, wanted, object_ids
 
 
 def build_annotation(frame: Frame, points: list[list[float]], labels: list[str],
-                     landmarks: list[str] | None = None) -> Annotation:
+                     landmarks: list[str] | None = None, object_ids: list[int] | None = None) -> Annotation:
     h, w = frame.image.shape[:2]
     return Annotation(
         points=[[float(x), float(y)] for x, y in points],
@@ -230,6 +237,7 @@ def build_annotation(frame: Frame, points: list[list[float]], labels: list[str],
         frame=frame.frame,
         camera=frame.camera,
         landmarks=landmarks,
+        object_ids=object_ids,
         image=frame.image,
     )
 
@@ -409,8 +417,8 @@ def run(cfg: AnnotateConfig) -> Annotation:
         ann = build_annotation(frame, pts, labels if labels is not None else default_labels(len(pts)))
         ann.save(out)
     elif cfg.from_landmarks is not None:
-        pts, names = landmark_points(frame, cfg.from_landmarks)
-        ann = build_annotation(frame, pts, names, landmarks=names)
+        pts, names, object_ids = landmark_points(frame, cfg.from_landmarks)
+        ann = build_annotation(frame, pts, names, landmarks=names, object_ids=object_ids)
         ann.save(out)
     else:
         server = AnnotationServer(frame, out, cfg.host, cfg.port)

@@ -67,6 +67,7 @@ class Sim:
     state_names: tuple[str, ...]
     action_names: tuple[str, ...] = ("dx", "dy", "dz", "gripper")
     landmark_index: list[int] | None = None  # the env's landmarks this task has (None: all)
+    landmark_objects: tuple[str, ...] = ()  # the object each landmark lies on (annotate groups by it)
 
 
 def open_sim(env_cfg: EnvConfig) -> Sim:
@@ -75,16 +76,16 @@ def open_sim(env_cfg: EnvConfig) -> Sim:
 
     if isinstance(env_cfg, XarmEnv):
         env_cfg.use_gl_backend()  # before MuJoCo is imported
-        from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
+        from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, LANDMARK_OBJECTS, XarmLiftEnv
         from lerobot_p3po.sims.xarm.expert import run_expert_episode
 
         env = XarmLiftEnv(**env_cfg.env_kwargs())
         return Sim(env, run_expert_episode, LANDMARK_NAMES, env.render_depth, "xarm7", env_cfg.episode_length,
                    # the table at ~1 m, the floor up to the far clip; log quantisation keeps ~1 mm at the table
-                   float(env.depth_far), ("eef.x", "eef.y", "eef.z", "gripper"))
+                   float(env.depth_far), ("eef.x", "eef.y", "eef.z", "gripper"), landmark_objects=LANDMARK_OBJECTS)
     if isinstance(env_cfg, MetaworldEnv | MetaworldRGBDEnv):
         require_metaworld()
-        from lerobot_p3po.sims.metaworld.env import DEPTH_FAR_M, LANDMARK_NAMES, MetaworldSim
+        from lerobot_p3po.sims.metaworld.env import DEPTH_FAR_M, LANDMARK_NAMES, LANDMARK_OBJECTS, MetaworldSim
         from lerobot_p3po.sims.metaworld.expert import run_expert_episode
 
         if isinstance(env_cfg, MetaworldRGBDEnv):
@@ -93,11 +94,13 @@ def open_sim(env_cfg: EnvConfig) -> Sim:
             os.environ.setdefault("MUJOCO_GL", "egl")
             env = MetaworldSim(check_task(env_cfg.task))
         # Only the landmarks this task has become columns (object_2 exists on two-object tasks only).
-        env.reset(seed=0)
+        # The env is built as LeRobot builds it, without an extra reset: the first episode then starts
+        # from the state lerobot-eval's first episode starts from.
+        env._ensure_env()
         have = [i for i, p in enumerate(env.landmarks_world()) if np.isfinite(p).all()]
         return Sim(env, run_expert_episode, tuple(LANDMARK_NAMES[i] for i in have), env.with_depth, "sawyer",
                    env._max_episode_steps, DEPTH_FAR_M, ("hand.x", "hand.y", "hand.z", "gripper_distance"),
-                   landmark_index=have)
+                   landmark_index=have, landmark_objects=tuple(LANDMARK_OBJECTS[i] for i in have))
     raise P3POError(f"no scripted expert for --env.type={env_cfg.type}: use xarm, metaworld or metaworld_rgbd")
 
 
@@ -121,6 +124,7 @@ def dataset_features(sim: Sim, use_videos: bool) -> dict:
         "action": {"dtype": "float32", "shape": (len(sim.action_names),), "names": list(sim.action_names)},
         LANDMARKS_PX: {
             "dtype": "float32", "shape": (2 * len(names),), "names": [f"{n}.{c}" for n in names for c in ("u", "v")],
+            "info": {"landmark_objects": list(sim.landmark_objects)},
         },
         LANDMARKS_VISIBLE: {"dtype": "float32", "shape": (len(names),), "names": list(names)},
         LANDMARKS_3D: {

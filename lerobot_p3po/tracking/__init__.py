@@ -5,6 +5,7 @@ per call, with no look-ahead (the same code runs in `propagate` and at deploymen
     visible = tracker.init(image, points (K, 2))          # the episode's first frame
     points, visible = tracker.track(image)                # every later frame
     tracker.groups                                        # which points move together (objects)
+    tracker.relocate(image, points (k, 2), group)         # optional: restart a lost object there
 
 `classical` (weight-free, the default) follows objects by their templates; `cotracker` is
 CoTracker3 online through torch.hub.

@@ -198,6 +198,17 @@ class ClassicalTracker:
         self.patch_score = np.zeros(self.num_points, np.float32)
         return self.visible.copy()
 
+    def relocate(self, image: np.ndarray, points: np.ndarray, group: int) -> None:
+        """Restarts group `group` (an index into `groups`) at `points` (its points, (k, 2)) in this
+        frame: its appearance is learned afresh there (the pipeline's re-detection of a lost object)."""
+        idx = self.groups[group]
+        h, w = image.shape[:2]
+        self.points[idx] = np.clip(np.asarray(points, np.float32).reshape(-1, 2), 0, np.float32([w - 1, h - 1]))
+        opt = self.options
+        o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples)
+        self._objects[group] = o
+        self.visible[idx] = not o.flat
+
     def _channels(self, image, o: _Object):
         """Matching channels on a crop around the object's reachable placements; None once the
         object's box has left the image (the crop would hold nothing of it, or be empty)."""

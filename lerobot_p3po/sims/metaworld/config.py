@@ -4,7 +4,6 @@ lerobot-train, lerobot-p3po record). The stock `--env.type=metaworld` stays LeRo
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 from dataclasses import dataclass, field
@@ -18,8 +17,11 @@ from lerobot_p3po.errors import P3POError
 
 
 def require_metaworld() -> None:
-    if importlib.util.find_spec("metaworld") is None:
-        raise P3POError("MetaWorld is not installed: pip install 'lerobot-p3po[metaworld]' (make test installs it)")
+    try:
+        import metaworld  # noqa: F401
+    except ImportError:
+        raise P3POError("MetaWorld is not installed: pip install 'lerobot-p3po[metaworld]' "
+                        "(make test installs it)") from None
 
 
 def check_task(task: str | None) -> str:
@@ -48,6 +50,7 @@ class MetaworldRGBDEnv(EnvConfig):
     observation_height: int = 224
     observation_width: int = 224
     render_depth: bool = True
+    fresh_first_frame: bool = True  # render the reset frame after MetaWorld's kinematics are updated
     mujoco_gl: str = "egl"  # MuJoCo's OpenGL backend (egl | osmesa | glfw), unless MUJOCO_GL is set
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(4,))}
@@ -63,7 +66,7 @@ class MetaworldRGBDEnv(EnvConfig):
             raise P3POError(f"--env.obs_type={self.obs_type} is not supported: use pixels_agent_pos")
         if min(self.observation_height, self.observation_width) < 16:
             raise P3POError("--env.observation_height/width must be at least 16 pixels")
-        self.task = check_task(self.task)
+        # The task name is checked where the env is made (draccus would hide this error's message).
         h, w = self.observation_height, self.observation_width
         self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3))
         self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(4,))
@@ -71,27 +74,30 @@ class MetaworldRGBDEnv(EnvConfig):
     @property
     def gym_kwargs(self) -> dict:
         return {"observation_width": self.observation_width, "observation_height": self.observation_height,
-                "with_depth": self.render_depth, "max_episode_steps": self.episode_length}
+                "with_depth": self.render_depth, "max_episode_steps": self.episode_length,
+                "fresh_first_frame": self.fresh_first_frame}
 
     def use_gl_backend(self) -> None:
         os.environ.setdefault("MUJOCO_GL", self.mujoco_gl)
 
     def make_env(self):
         """One env (no vector wrapper), for the recorder."""
+        task = check_task(self.task)
         require_metaworld()
         self.use_gl_backend()
         from lerobot_p3po.sims.metaworld.env import MetaworldSim
 
-        return MetaworldSim(self.task, **self.gym_kwargs)
+        return MetaworldSim(task, **self.gym_kwargs)
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False):
         import gymnasium as gym
 
+        task = check_task(self.task)
         require_metaworld()
         self.use_gl_backend()
         from lerobot_p3po.sims.metaworld.env import MetaworldSim
 
         cls = gym.vector.AsyncVectorEnv if (use_async_envs and n_envs > 1) else gym.vector.SyncVectorEnv
         kwargs = self.gym_kwargs
-        fns = [lambda: MetaworldSim(self.task, **kwargs) for _ in range(n_envs)]
-        return {self.task: {0: cls(fns)}}  # LeRobot's layout: {suite: {task_id: VectorEnv}}
+        fns = [lambda: MetaworldSim(task, **kwargs) for _ in range(n_envs)]
+        return {task: {0: cls(fns)}}  # LeRobot's layout: {suite: {task_id: VectorEnv}}

@@ -19,7 +19,13 @@ already knows, nothing is placed by hand:
   object    the task's first object (`_get_pos_objects()[:3]`: puck, drawer handle, button, peg...)
   object_2  its second object where it has one (`_get_pos_objects()[3:6]`, e.g. the stick-pull
             thermos, the hammer's nail); NaN and never visible on one-object tasks
-  goal      the task's target (`_target_pos`): a point in space on some tasks (pick-place)
+  goal      the task's target as drawn (its `goal` site where it has one, else `_target_pos`): a
+            point in space on some tasks (pick-place)
+
+LeRobot's reset frame shows bodies and sites that MetaWorld places through the model (drawers,
+pegs, goal markers) where the previous episode left them: the kinematics are recomputed at the
+first step. The stock env keeps that (its frames are LeRobot's); `fresh_first_frame` (the depth
+variant's default) recomputes them before the reset frame is rendered.
 """
 
 from __future__ import annotations
@@ -31,6 +37,9 @@ from lerobot.envs.metaworld import MetaworldEnv
 from lerobot_p3po import geometry
 
 LANDMARK_NAMES = ("hand", "left_pad", "right_pad", "object", "object_2", "goal")
+# What moves together (annotate groups the points by it): each finger closes on its own, so each pad
+# is its own object (tracked as one gripper, the closing fingers drift 6-8 px at 224 px).
+LANDMARK_OBJECTS = ("hand", "left_finger", "right_finger", "object", "object_2", "goal")
 # Visible = no rendered surface more than this in front of the landmark at its pixel (3x3 window).
 # MetaWorld's object landmarks are centres (a puck's, a handle's), up to ~3 cm behind the surface the
 # camera sees; every occluder that matters (arm, gripper, drawer, door) is nearer than that.
@@ -44,10 +53,12 @@ class MetaworldSim(MetaworldEnv):
     raw observation (`raw_obs`), landmarks and, with `with_depth`, depth and calibration."""
 
     def __init__(self, task: str, observation_width: int = LEROBOT_SIZE, observation_height: int = LEROBOT_SIZE,
-                 with_depth: bool = False, max_episode_steps: int | None = None):
+                 with_depth: bool = False, max_episode_steps: int | None = None, fresh_first_frame: bool = False):
         super().__init__(task=task, obs_type="pixels_agent_pos", observation_width=observation_width,
                          observation_height=observation_height)
         self.with_depth = with_depth
+        self.fresh_first_frame = fresh_first_frame
+        self._resetting = False
         if max_episode_steps is not None:
             self._max_episode_steps = max_episode_steps
         self.raw_obs: np.ndarray | None = None
@@ -98,6 +109,7 @@ class MetaworldSim(MetaworldEnv):
         self.intrinsics = geometry.intrinsics_from_fovy(float(m.cam_fovy[cam]), self.height, self.width)
         extent = float(m.stat.extent)
         self._near, self._far = m.vis.map.znear * extent, m.vis.map.zfar * extent
+        self.world_from_camera = self._world_from_camera()  # a fixed camera (LeRobot's reset placed it)
 
     # ---- geometry --------------------------------------------------------------------------------
     def _world_from_camera(self) -> np.ndarray:
@@ -115,7 +127,13 @@ class MetaworldSim(MetaworldEnv):
         e = self._env
         objects = np.asarray(e._get_pos_objects(), np.float64).ravel()
         second = objects[3:6] if objects.size >= 6 else np.full(3, np.nan)
-        goal = np.full(3, np.nan) if e._target_pos is None else np.asarray(e._target_pos, np.float64)
+        # The goal as the scene draws it (its `goal` site, which follows _target_pos from the first step
+        # on), else the target itself.
+        sites = {e.model.site(i).name for i in range(e.model.nsite)}
+        if "goal" in sites:
+            goal = e.data.site("goal").xpos.astype(np.float64)
+        else:
+            goal = np.full(3, np.nan) if e._target_pos is None else np.asarray(e._target_pos, np.float64)
         return np.stack([
             np.asarray(e.tcp_center, np.float64),
             e.data.body("leftpad").xpos, e.data.body("rightpad").xpos,
@@ -140,8 +158,23 @@ class MetaworldSim(MetaworldEnv):
         return vis
 
     # ---- observations ------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, **kwargs):
+        self._resetting = True
+        try:
+            return super().reset(seed=seed, **kwargs)
+        finally:
+            self._resetting = False
+
     def _format_raw_obs(self, raw_obs: np.ndarray) -> dict:
         self.raw_obs = raw_obs
+        if self._resetting and self.fresh_first_frame:
+            # MetaWorld places some bodies and sites through the model (drawer, peg, goal marker) and
+            # renders the reset frame before the kinematics are recomputed: LeRobot's first frame
+            # shows them where the previous episode had them (up to 13 px off at 224 px). Forward
+            # kinematics only (no time step): the episode's dynamics are unchanged.
+            import mujoco
+
+            mujoco.mj_forward(self._env.model, self._env.data)
         # One render gives colour and depth; flipped on both axes as LeRobot flips corner2's image.
         rgb, zbuf = self._env.mujoco_renderer.render("rgbd_tuple")
         rgb, depth = np.flip(rgb, (0, 1)).copy(), self._linear_depth(np.flip(zbuf, (0, 1)))

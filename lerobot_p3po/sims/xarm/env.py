@@ -51,6 +51,7 @@ LANDMARK_NAMES = (
     "right_fingertip",
     "gripper_center",
 )
+LANDMARK_OBJECTS = ("cube",) * 5 + ("gripper",) * 3  # the object each landmark lies on
 _CORNER_SIGNS = {"pp": (1, 1), "pm": (1, -1), "mm": (-1, -1), "mp": (-1, 1)}
 # A landmark is visible when no surface lies more than this in front of it, in a 3x3 pixel
 # neighbourhood of its projection. 1 cm: a landmark on a face of the cube is within ~4 mm (one

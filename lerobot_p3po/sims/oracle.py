@@ -1,7 +1,8 @@
-"""The xArm sim's ground-truth keypoint source (`--policy.keypoints_source=landmarks`): the exact 3D
+"""The sims' ground-truth keypoint source (`--policy.keypoints_source=landmarks`): the exact 3D
 positions of the annotated landmarks (`observation.landmarks_3d`, camera frame, hidden or not)
-instead of correspondence + tracking + lifting. The upper bound of the propagation, for benchmarks;
-train it on a dataset whose keypoints are the same ground truth (benchmarks/make_oracle_dataset.py).
+instead of correspondence + tracking + lifting, on the xArm sim and on MetaWorld (both envs give
+every landmark of their fixed list). The upper bound of the propagation, for benchmarks; train it on
+a dataset whose keypoints are the same ground truth (benchmarks/make_oracle_dataset.py).
 """
 
 from __future__ import annotations
@@ -15,19 +16,33 @@ from lerobot_p3po.errors import P3POError
 from lerobot_p3po.keypoint_source import OBS_EXTRINSICS, numpy_of
 
 
-def landmark_indices(annotation) -> list[int]:
-    """Positions in the env's landmark vector of the points the annotation was made from."""
+def _sim_landmarks():
+    """Each sim's ordered landmark names (its env's landmark vector), imported when asked for."""
     from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES
 
+    yield LANDMARK_NAMES
+    from lerobot_p3po.sims.metaworld.config import require_metaworld
+
+    require_metaworld()
+    from lerobot_p3po.sims.metaworld.env import LANDMARK_NAMES
+
+    yield LANDMARK_NAMES
+
+
+def landmark_indices(annotation) -> list[int]:
+    """Positions in the env's landmark vector of the points the annotation was made from."""
     if not annotation.landmarks:
         raise P3POError(
             "--policy.keypoints_source=landmarks needs an annotation made from the sim's landmarks "
             "(Annotation.landmarks is empty): use --policy.keypoints_source=pipeline"
         )
-    unknown = [n for n in annotation.landmarks if n not in LANDMARK_NAMES]
-    if unknown:
-        raise P3POError(f"unknown landmarks {unknown} in the annotation: use names of {', '.join(LANDMARK_NAMES)}")
-    return [LANDMARK_NAMES.index(n) for n in annotation.landmarks]
+    known = []
+    for names in _sim_landmarks():
+        if all(n in names for n in annotation.landmarks):
+            return [names.index(n) for n in annotation.landmarks]
+        known += names
+    unknown = [n for n in annotation.landmarks if n not in known]
+    raise P3POError(f"landmarks {unknown or annotation.landmarks} are not one sim's: use names of {', '.join(known)}")
 
 
 class LandmarkOracle:
@@ -43,7 +58,7 @@ class LandmarkOracle:
         if LANDMARKS_PX not in observation or LANDMARKS_3D not in observation:
             raise P3POError(
                 "--policy.keypoints_source=landmarks needs an env with ground-truth landmarks "
-                "(observation.landmarks_px and landmarks_3d): use --env.type=xarm"
+                "(observation.landmarks_px and landmarks_3d): use --env.type=xarm or metaworld_rgbd"
             )
         out = []
         for i in range(observation[LANDMARKS_PX].shape[0]):
@@ -55,7 +70,8 @@ class LandmarkOracle:
                 if self.settings.frame == "world":
                     t = numpy_of(observation, OBS_EXTRINSICS, i, (4, 4))
                     if t is None:
-                        raise P3POError("world-frame keypoints need the env's camera_extrinsics: use --env.type=xarm")
+                        raise P3POError("world-frame keypoints need the env's camera_extrinsics: "
+                                        "use --env.type=xarm or metaworld_rgbd")
                     p3 = geometry.camera_to_world(p3, t)
             out.append(torch.from_numpy(np.asarray(p3, np.float32).reshape(-1)))
         return torch.stack(out)

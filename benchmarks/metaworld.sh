@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# P3-PO on LeRobot's MetaWorld (issue 12), resumable: every stage skips what it already produced.
+#   nohup make bench-metaworld > benchmarks/out/mw/bench.log 2>&1 &
+# Per task: 30 expert demonstrations (seeds 0, 1, ...) on the depth variant (224 px) and on LeRobot's
+# stock env (480 px), one annotation (episode 0, frame 0), keypoints (3D with the rendered depth;
+# 2D with --depth=none on the stock env), their score against the ground truth, then trainings and
+# lerobot-eval cells on 30 unseen seeds (from 1000). STAGES limits what runs (default: all).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+PY=.venv/bin/python
+OUT=${BENCH_OUT:-benchmarks/out/mw}
+# A pick-and-place, an articulated object, a button, an insertion (the ring onto the peg) and a push.
+TASKS=${TASKS:-pick-place-v3 door-open-v3 button-press-topdown-v3 assembly-v3 plate-slide-v3}
+STAGES=${STAGES:-record,keypoints,train,eval}
+N_DEMOS=${N_DEMOS:-30}
+export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
+mkdir -p "$OUT"
+has() { [[ ",$STAGES," == *",$1,"* ]]; }
+
+# The annotated points of each task: the object, the goal where the scene draws one (pick-place's
+# sphere, assembly's peg, plate-slide's marker) and the finger pads. `hand` (the tool centre between
+# the pads) is a point in the air: nothing there to click or track.
+points() {
+  case $1 in
+    pick-place-v3|assembly-v3|plate-slide-v3) echo object,goal,left_pad,right_pad ;;
+    *) echo object,left_pad,right_pad ;;
+  esac
+}
+
+for task in $TASKS; do
+  d="$OUT/$task"
+  mkdir -p "$d"
+  if has record; then
+    for variant in rgbd stock; do
+      [ -d "$d/$variant" ] && continue
+      if [ $variant = rgbd ]; then env=(--env.type=metaworld_rgbd); else env=(--env.type=metaworld); fi
+      echo "[mw] $task: recording $N_DEMOS $variant demonstrations"
+      $BIN/lerobot-p3po record "${env[@]}" --env.task="metaworld-$task" --dataset.repo_id="local/mw_${task}_$variant" \
+        --dataset.root="$d/$variant" --num_episodes="$N_DEMOS" --seed=0 > "$d/record_$variant.log" 2>&1
+    done
+  fi
+  if has keypoints; then
+    for variant in rgbd stock; do
+      [ -f "$d/annotation_$variant.json" ] || $BIN/lerobot-p3po annotate --dataset.repo_id="local/mw_${task}_$variant" \
+        --dataset.root="$d/$variant" --episode=0 --frame=0 --from_landmarks="$(points "$task")" \
+        --output="$d/annotation_$variant.json" > /dev/null
+      if [ $variant = rgbd ]; then depth=dataset; else depth=none; fi
+      if [ ! -d "$d/${variant}_kp" ]; then
+        echo "[mw] $task: propagating $variant (--depth=$depth)"
+        $BIN/lerobot-p3po propagate --dataset.repo_id="local/mw_${task}_$variant" --dataset.root="$d/$variant" \
+          --annotation="$d/annotation_$variant.json" --depth=$depth --output.repo_id="local/mw_${task}_${variant}_kp" \
+          --output.root="$d/${variant}_kp" --output.points_only=true > "$d/propagate_$variant.log" 2>&1
+      fi
+      [ -f "$d/score_$variant.json" ] || $BIN/lerobot-p3po score-keypoints --dataset.root="$d/${variant}_kp" \
+        --output_json="$d/score_$variant.json" | tee "$d/score_$variant.txt"
+    done
+  fi
+done
