@@ -13,9 +13,10 @@ from lerobot_p3po.processors import propagate as prop
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.cli import main as cli
 from lerobot_p3po.sims.xarm.expert import run_expert_episode
-from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
+from lerobot_p3po.sims.xarm import XarmEnv
+from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.sims.record import _frame, dataset_features
+from lerobot_p3po.sims.record import _frame, dataset_features, open_sim
 
 NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip"]
 STEPS = 40
@@ -26,14 +27,15 @@ def make_dataset(root: Path, seeds=(0, 1), steps: int = STEPS) -> Path:
     from lerobot.configs.video import DepthEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    env = XarmLiftEnv()
+    sim = open_sim(XarmEnv())
+    env = sim.env
     env.reset(seed=seeds[0])  # the camera pose (extrinsics) exists once the model has been stepped
     try:
-        ds = LeRobotDataset.create(repo_id="local/src", fps=15, features=dataset_features(env, True), root=root,
+        ds = LeRobotDataset.create(repo_id="local/src", fps=15, features=dataset_features(sim, True), root=root,
                                    robot_type="xarm7", use_videos=True,
                                    depth_encoder=DepthEncoderConfig(depth_min=0.1, depth_max=env.depth_far))
         for s in seeds:
-            run_expert_episode(env, s, steps, lambda o, a: ds.add_frame(_frame(o, a, env.task_description)))
+            run_expert_episode(env, s, steps, lambda o, a: ds.add_frame(_frame(o, a, env.task_description, None)))
             ds.save_episode()
         ds.finalize()
     finally:
