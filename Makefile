@@ -6,7 +6,7 @@ export HF_HUB_OFFLINE ?= 1
 export TOKENIZERS_PARALLELISM ?= false
 DEMO_DIR ?= outputs/demo
 
-.PHONY: setup demo test lint bench
+.PHONY: setup demo test lint bench bench-metaworld
 setup:
 	@bash scripts/setup.sh
 
@@ -22,3 +22,6 @@ lint: setup
 
 bench: setup
 	bash benchmarks/run_all.sh
+
+bench-metaworld: setup
+	bash benchmarks/metaworld.sh

@@ -16,10 +16,9 @@ from pathlib import Path
 import numpy as np
 from lerobot.datasets.dataset_tools import modify_features
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot_p3po.dataset.columns import write_column_stats
+from lerobot_p3po.dataset.columns import landmark_names, write_column_stats
 
 from lerobot_p3po import geometry
-from lerobot_p3po.sims.xarm import LANDMARK_NAMES
 
 KP, LM3D = "observation.keypoints", "observation.landmarks_3d"
 
@@ -34,7 +33,8 @@ def main(src: Path, dst: Path) -> None:
     ann, settings = feat["info"]["p3po_annotation"], feat["info"]["p3po_pipeline"]
     if not ann.get("landmarks") or settings["depth"] == "none":
         sys.exit("the oracle needs an annotation made with --from_landmarks and 3D keypoints")
-    idx = [LANDMARK_NAMES.index(n) for n in ann["landmarks"]]
+    names = landmark_names(info["features"])  # the recorded landmarks, in column order (any sim)
+    idx = [names.index(n) for n in ann["landmarks"]]
 
     ds = LeRobotDataset("local/oracle_src", root=src)
     table = ds.hf_dataset.with_format("numpy")

@@ -57,3 +57,48 @@ for task in $TASKS; do
     done
   fi
 done
+
+# Trainings (the policy's defaults; 5000 steps of batch 64 as on the xArm lift) and lerobot-eval
+# cells on 30 unseen seeds. Most important first: P3-PO 3D, then 2D on the stock env, the oracle.
+P3PO_STEPS=${P3PO_STEPS:-5000}
+N_EVAL=${N_EVAL:-30}
+CK=checkpoints/last/pretrained_model
+METHODS=${METHODS:-p3po_3d p3po_2d oracle}
+train() {  # dir, name, flags...
+  local d=$1 name=$2; shift 2
+  [ -d "$d/train_$name/$CK" ] && return
+  rm -rf "$d/train_$name"
+  echo "[mw] $(basename "$d"): training $name ($P3PO_STEPS steps)"
+  $BIN/lerobot-train --policy.type=p3po --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false \
+    --num_workers=0 --batch_size=64 --steps="$P3PO_STEPS" --save_freq="$P3PO_STEPS" --log_freq=500 \
+    --output_dir="$d/train_$name" "$@" > "$d/train_$name.log" 2>&1
+}
+evaluate() {  # dir, task, name, env flags...
+  local d=$1 task=$2 name=$3; shift 3
+  [ -f "$d/eval_$name/eval_info.json" ] && return
+  rm -rf "$d/eval_$name"
+  echo "[mw] $task: evaluating $name on $N_EVAL episodes"
+  $BIN/lerobot-eval --policy.path="$d/train_$name/$CK" --env.task="metaworld-$task" --eval.n_episodes="$N_EVAL" \
+    --eval.batch_size=1 --seed=1000 --policy.device=cpu --output_dir="$d/eval_$name" "$@" > "$d/eval_$name.log" 2>&1
+}
+for task in $TASKS; do
+  d="$OUT/$task"
+  for m in $METHODS; do
+    case $m in
+      p3po_3d)
+        has train && train "$d" p3po_3d --dataset.repo_id="local/mw_${task}_rgbd_kp" --dataset.root="$d/rgbd_kp"
+        has eval && evaluate "$d" "$task" p3po_3d --env.type=metaworld_rgbd ;;
+      p3po_2d)
+        has train && train "$d" p3po_2d --dataset.repo_id="local/mw_${task}_stock_kp" --dataset.root="$d/stock_kp"
+        has eval && evaluate "$d" "$task" p3po_2d --env.type=metaworld ;;
+      oracle)
+        if has train; then
+          [ -d "$d/rgbd_oracle" ] || $PY benchmarks/make_oracle_dataset.py "$d/rgbd_kp" "$d/rgbd_oracle"
+          train "$d" oracle --policy.keypoints_source=landmarks --dataset.repo_id="local/mw_${task}_oracle" \
+            --dataset.root="$d/rgbd_oracle"
+        fi
+        has eval && evaluate "$d" "$task" oracle --env.type=metaworld_rgbd ;;
+    esac
+  done
+done
+$PY benchmarks/metaworld_table.py --out "$OUT" --tasks "$TASKS"

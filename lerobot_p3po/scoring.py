@@ -2,7 +2,7 @@
 
 Each annotated point is matched to the ground-truth landmark it was clicked from (the annotation's
 `landmarks` names, e.g. from `annotate --from_landmarks`). On frames where the landmark is visible:
-median and 90th-percentile pixel error and the shares within 3 and 5 px. TAP-Vid metrics
+median and 90th-percentile pixel error and the shares within 3, 5 and 8 px. TAP-Vid metrics
 (Doersch et al. 2022): delta_avg (share of visible points within 1, 2, 4, 8, 16 px, averaged),
 occlusion accuracy of the visibility flags over all frames, and average Jaccard. The first frame of
 each episode (correspondence only, the annotated episode excluded) is reported separately, and
@@ -86,6 +86,7 @@ def metrics(err: np.ndarray, gt_vis: np.ndarray, pred_vis: np.ndarray) -> dict[s
             "p90_px": float(np.percentile(e, 90)),
             "within3": float((e <= 3).mean()),
             "within5": float((e <= 5).mean()),
+            "within8": float((e <= 8).mean()),
             "delta_avg": float(np.mean([(e < d).mean() for d in THRESHOLDS_PX])),
         }
     out["oa"] = float((gt_vis == pred_vis).mean()) if err.size else float("nan")
@@ -133,7 +134,7 @@ def _fmt(m: dict) -> str:
     if "median_px" not in m:
         return f"no visible frames (n={m['n']})"
     return (f"median_px={m['median_px']:.3f} p90_px={m['p90_px']:.3f} within3={m['within3']:.3f} "
-            f"within5={m['within5']:.3f} delta_avg={m['delta_avg']:.3f} oa={m['oa']:.3f} aj={m['aj']:.3f}")
+            f"within5={m['within5']:.3f} within8={m['within8']:.3f} delta_avg={m['delta_avg']:.3f} oa={m['oa']:.3f} aj={m['aj']:.3f}")
 
 
 def report(res: dict) -> str:

@@ -15,6 +15,7 @@ import torch
 from helpers import BIN, run, run_ok
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from lerobot_p3po.errors import P3POError
 from lerobot_p3po.sims.record import RECORD_META
 
 pytest.importorskip("metaworld", reason="the [metaworld] extra (make test installs it)")
@@ -224,3 +225,32 @@ def test_3d_p3po_trains_and_evaluates_on_the_depth_variant(tmp_path):
     overall = _eval_one(ckpt, tmp_path / "eval", ["--env.type=metaworld_rgbd", "--env.observation_height=96",
                                                   "--env.observation_width=96", "--env.episode_length=40"])
     assert overall["n_episodes"] == 1
+
+
+def test_landmark_oracle_reads_metaworlds_ground_truth():
+    """--policy.keypoints_source=landmarks on MetaWorld: the annotated landmarks' positions from the
+    env's full landmark vector, whichever subset the dataset's columns hold."""
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_p3po.annotation import Annotation
+    from lerobot_p3po.keypoint_source import make_keypoint_source
+    from lerobot_p3po.pipeline import PipelineSettings
+    from lerobot_p3po.sims.metaworld.env import LANDMARK_NAMES, MetaworldSim
+
+    names = ["goal", "object", "right_pad"]
+    env = MetaworldSim(TASK, 64, 64, with_depth=True, fresh_first_frame=True)
+    try:
+        obs, _ = env.reset(seed=2)
+    finally:
+        env.close()
+    ann = Annotation(points=[[10, 10], [20, 20], [30, 30]], labels=names, image_size=[64, 64], landmarks=names,
+                     image=obs["pixels"]).validate()
+    source = make_keypoint_source("landmarks", ann, PipelineSettings())
+    batch = preprocess_observation({k: v[None] for k, v in obs.items()})
+    got = source(batch).reshape(3, 3).numpy()
+    want = obs["landmarks_3d"].reshape(-1, 3)[[LANDMARK_NAMES.index(n) for n in names]]
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    bad = Annotation(points=[[1, 1]], labels=["cube_top_center"], image_size=[64, 64],
+                     landmarks=["object_3"], image=obs["pixels"]).validate()
+    with pytest.raises(P3POError, match="not one sim.s"):
+        make_keypoint_source("landmarks", bad, PipelineSettings())

@@ -1,0 +1,98 @@
+"""The MetaWorld table and plot of benchmarks/metaworld.sh: success per task and method (k/n with a
+95% Wilson interval) and the keypoint score of each task's propagated training set.
+
+    .venv/bin/python benchmarks/metaworld_table.py --out benchmarks/out/mw [--tasks "pick-place-v3 ..."]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+METHODS = {"p3po_3d": "P3-PO 3D (metaworld_rgbd)", "p3po_2d": "P3-PO 2D (stock metaworld)",
+           "oracle": "ground-truth oracle (3D)", "act": "ACT (images)"}
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def cell(d: Path) -> tuple[int, int] | None:
+    f = d / "eval_info.json"
+    if not f.exists():
+        return None
+    eps = json.loads(f.read_text())["per_episode"]
+    return sum(bool(e["success"]) for e in eps), len(eps)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/out/mw"))
+    ap.add_argument("--tasks", default="")
+    ap.add_argument("--figure", type=Path, default=Path("benchmarks/figures/metaworld_success.png"))
+    args = ap.parse_args()
+    tasks = args.tasks.split() or sorted(p.name for p in args.out.iterdir() if p.is_dir())
+    rows = {t: {m: cell(args.out / t / f"eval_{m}") for m in METHODS} for t in tasks}
+    print("| task | " + " | ".join(METHODS.values()) + " |")
+    print("|---" * (len(METHODS) + 1) + "|")
+    for t, r in rows.items():
+        cells = []
+        for m in METHODS:
+            if r[m] is None:
+                cells.append("-")
+            else:
+                k, n = r[m]
+                lo, hi = wilson(k, n)
+                cells.append(f"{k}/{n} ({100 * k / n:.0f}%, {100 * lo:.0f}-{100 * hi:.0f})")
+        print(f"| {t} | " + " | ".join(cells) + " |")
+    print("\nkeypoints (visible frames, score-keypoints on the 30 training episodes):")
+    for t in tasks:
+        for variant in ("rgbd", "stock"):
+            f = args.out / t / f"score_{variant}.json"
+            if f.exists():
+                o = json.loads(f.read_text())["overall"]
+                print(f"  {t} {variant}: median {o['median_px']:.2f} px, within 8 px "
+                      f"{o['within8']:.3f}, within 5 px {o['within5']:.3f}, "
+                      f"delta_avg {o['delta_avg']:.3f}, occlusion accuracy {o['oa']:.3f}")
+    done = [(t, m) for t in tasks for m in METHODS if rows[t][m] is not None]
+    if not done:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(tasks), 3.2))
+    width = 0.8 / len(METHODS)
+    for j, m in enumerate(METHODS):
+        xs, ys, err = [], [], [[], []]
+        for i, t in enumerate(tasks):
+            if rows[t][m] is None:
+                continue
+            k, n = rows[t][m]
+            lo, hi = wilson(k, n)
+            xs.append(i + (j - (len(METHODS) - 1) / 2) * width)
+            ys.append(k / n)
+            err[0].append(k / n - lo)
+            err[1].append(hi - k / n)
+        if xs:
+            ax.bar(xs, ys, width, yerr=err, capsize=2, label=METHODS[m])
+    ax.set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success (95% Wilson)")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    args.figure.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.figure, dpi=120)
+    print(f"\nwrote {args.figure}")
+
+
+if __name__ == "__main__":
+    main()
