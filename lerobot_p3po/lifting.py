@@ -17,9 +17,12 @@ from lerobot_p3po.imaging import object_roi, salient_mask, to_lab
 MIN_VALID_DEPTH_M, MAX_VALID_DEPTH_M = 0.05, 3.5
 # Depths further apart than this in one lifting window belong to different surfaces.
 EDGE_DEPTH_M = 0.02
-# The most a point's depth may change between two frames beyond its object's change (the sim's
-# gripper moves at most ~5 mm a frame in depth at 15 fps, its fingers ~1 mm relative to each other).
-MAX_DEPTH_STEP_M = 0.01
+# The most a point's depth may change between two frames beyond its object's change. The xArm sim's
+# gripper moves at most ~5 mm a frame in depth at 15 fps; MetaWorld's ~1 cm a frame at 80 fps, which
+# a one-point object (a finger pad) at 1 cm could not follow: once rejected, its prediction stayed
+# behind and it was flagged hidden for good. 2 cm: the xArm figures are unchanged (occlusion accuracy
+# 0.944, 3D error p90 2.05 cm vs 2.08), MetaWorld's pads are followed.
+MAX_DEPTH_STEP_M = 0.02
 
 
 def lift_points(
