@@ -28,8 +28,12 @@ def cell(d: Path) -> tuple[int, int] | None:
     f = d / "eval_info.json"
     if not f.exists():
         return None
-    eps = json.loads(f.read_text())["per_episode"]
-    return sum(bool(e["success"]) for e in eps), len(eps)
+    info = json.loads(f.read_text())
+    if "per_episode" in info:
+        wins = [bool(e["success"]) for e in info["per_episode"]]
+    else:  # LeRobot's layout for suite envs (metaworld): per task, its episodes' successes
+        wins = [bool(x) for t in info["per_task"] for x in t["metrics"]["successes"]]
+    return sum(wins), len(wins)
 
 
 def main() -> None:
