@@ -254,3 +254,29 @@ def test_landmark_oracle_reads_metaworlds_ground_truth():
                      landmarks=["object_3"], image=obs["pixels"]).validate()
     with pytest.raises(P3POError, match="not one sim.s"):
         make_keypoint_source("landmarks", bad, PipelineSettings())
+
+
+def test_redetection_recovers_the_goal_marker_that_jumps_after_the_reset_frame(stock, tmp_path):
+    """LeRobot's reset frame shows pick-place's goal sphere where the previous episode had it; at the
+    first step it jumps (~100 px at 480). The tracker loses it; re-detection finds it again."""
+    from lerobot_p3po.annotation import Annotation
+    from lerobot_p3po.dataset.frames import episode_frames
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+
+    run_ok([BIN / "lerobot-p3po", "annotate", "--dataset.repo_id=local/mw_stock", f"--dataset.root={stock}",
+            "--from_landmarks=goal", f"--output={tmp_path / 'a.json'}"])
+    ann = Annotation.load(tmp_path / "a.json")
+    ds = LeRobotDataset("local/mw_stock", root=stock)
+    names = ds.meta.features["observation.landmarks_visible"]["names"]
+    lo, hi = int(ds.meta.episodes["dataset_from_index"][0]), int(ds.meta.episodes["dataset_to_index"][0])
+    truth = np.stack([ds.hf_dataset[i]["observation.landmarks_px"] for i in range(lo, hi)]).reshape(hi - lo, -1, 2)
+    truth = truth[:, names.index("goal")]
+    rgb, _ = episode_frames(ds, 0, "observation.image")
+    assert np.linalg.norm(truth[1] - truth[0]) > 30  # the marker jumps at the first step
+    errors = {}
+    for every in (0, 5):
+        pipe = KeypointPipeline(ann, PipelineSettings(depth="none", redetect_every=every))
+        pts = np.stack([pipe(frame, None, None).points_2d[0] for frame in rgb])
+        errors[every] = np.linalg.norm(pts[5:] - truth[5:], axis=1)
+    assert np.median(errors[0]) > 30  # without re-detection the point stays where the marker was
+    assert np.median(errors[5]) < 2
