@@ -104,7 +104,8 @@ class KeypointPipeline:
             self._lost[g] = self._lost[g] + 1 if not vis[idx].any() else 0
         every = self.settings.redetect_every
         # Due: lost for 1, 1 + every, 1 + 2 every ... frames; never a flat group (nothing to match).
-        due = [g for g, n in enumerate(self._lost) if n and (n - 1) % every == 0 and np.isfinite(self._first_scores[g])]
+        due = [g for g, n in enumerate(self._lost)
+               if n and (n - 1) % every == 0 and np.isfinite(self._first_scores[g])]
         if not due:
             return
         found = np.asarray(self.correspondence(rgb), np.float32).reshape(-1, 2)

@@ -134,7 +134,8 @@ def _fmt(m: dict) -> str:
     if "median_px" not in m:
         return f"no visible frames (n={m['n']})"
     return (f"median_px={m['median_px']:.3f} p90_px={m['p90_px']:.3f} within3={m['within3']:.3f} "
-            f"within5={m['within5']:.3f} within8={m['within8']:.3f} delta_avg={m['delta_avg']:.3f} oa={m['oa']:.3f} aj={m['aj']:.3f}")
+            f"within5={m['within5']:.3f} within8={m['within8']:.3f} delta_avg={m['delta_avg']:.3f} "
+            f"oa={m['oa']:.3f} aj={m['aj']:.3f}")
 
 
 def report(res: dict) -> str:
