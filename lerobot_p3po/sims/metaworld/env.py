@@ -62,7 +62,6 @@ class MetaworldSim(MetaworldEnv):
         if max_episode_steps is not None:
             self._max_episode_steps = max_episode_steps
         self.raw_obs: np.ndarray | None = None
-        self.metadata = {**self.metadata, "render_fps": 80}
         h, w, n = observation_height, observation_width, len(LANDMARK_NAMES)
         box = gym.spaces.Box
         spaces = dict(self.observation_space.spaces)
