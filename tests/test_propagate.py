@@ -125,8 +125,8 @@ def test_score_keypoints_last_line(propagated, capsys):
     last = capsys.readouterr().out.strip().splitlines()[-1]
     fields = last.split()
     assert fields[0] == "overall:"
-    assert [f.split("=")[0] for f in fields[1:]] == ["median_px", "p90_px", "within3", "within5", "within8", "delta_avg",
-                                                     "oa", "aj"]
+    assert [f.split("=")[0] for f in fields[1:]] == ["median_px", "p90_px", "within3", "within5", "within8",
+                                                     "delta_avg", "oa", "aj"]
     assert all(float(f.split("=")[1]) >= 0 for f in fields[1:])
 
 
