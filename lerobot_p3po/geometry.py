@@ -44,3 +44,20 @@ def unproject(pixels: np.ndarray, depth: np.ndarray, k: np.ndarray) -> np.ndarra
     z = np.asarray(depth, dtype=np.float64).reshape(-1, 1)
     xy = (uv - np.array([k[0, 2], k[1, 2]])) / np.array([k[0, 0], k[1, 1]])
     return np.concatenate([xy * z, z], axis=1)
+
+
+def landmark_visibility(depth: np.ndarray, points_cam: np.ndarray, px: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """(L,) float32, 1 where a landmark is visible: it projects inside the image, lies in front of the
+    camera, and no rendered surface in the 3x3 pixels around its projection is more than
+    `tolerance_m` in front of it (the sims' ground-truth visibility)."""
+    d = depth[..., 0] if depth.ndim == 3 else depth
+    h, w = d.shape
+    vis = np.zeros(len(px), dtype=np.float32)
+    for i, ((u, v), z) in enumerate(zip(px, points_cam[:, 2], strict=True)):
+        if not np.isfinite(z) or z <= 0:
+            continue
+        ui, vi = int(round(u)), int(round(v))
+        if 0 <= ui < w and 0 <= vi < h:
+            win = d[max(vi - 1, 0) : vi + 2, max(ui - 1, 0) : ui + 2]
+            vis[i] = float(win.max() >= z - tolerance_m)
+    return vis

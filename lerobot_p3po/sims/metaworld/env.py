@@ -145,17 +145,6 @@ class MetaworldSim(MetaworldEnv):
         z = n / (1.0 - zbuffer.astype(np.float64) * (1.0 - n / f))
         return np.minimum(z, DEPTH_FAR_M).astype(np.float32)
 
-    def _visibility(self, depth: np.ndarray, points_cam: np.ndarray, px: np.ndarray) -> np.ndarray:
-        vis = np.zeros(len(px), np.float32)
-        for i, ((u, v), z) in enumerate(zip(px, points_cam[:, 2], strict=True)):
-            if not np.isfinite(z) or z <= 0:
-                continue
-            ui, vi = int(round(u)), int(round(v))
-            if 0 <= ui < self.width and 0 <= vi < self.height:
-                win = depth[max(vi - 1, 0): vi + 2, max(ui - 1, 0): ui + 2]
-                vis[i] = float(win.max() >= z - VISIBILITY_TOLERANCE_M)
-        return vis
-
     # ---- observations ------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, **kwargs):
         self._resetting = True
@@ -185,7 +174,7 @@ class MetaworldSim(MetaworldEnv):
             "pixels": rgb,
             "agent_pos": raw_obs[:4],
             "landmarks_px": px.astype(np.float32).ravel(),
-            "landmarks_visible": self._visibility(depth, cam_pts, px),
+            "landmarks_visible": geometry.landmark_visibility(depth, cam_pts, px, VISIBILITY_TOLERANCE_M),
             "landmarks_3d": cam_pts.astype(np.float32).ravel(),
         }
         if self.with_depth:

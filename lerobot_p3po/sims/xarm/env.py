@@ -212,17 +212,7 @@ class XarmLiftEnv(gym.Env):
         return geometry.world_to_camera(self.landmarks_world(), self.world_from_camera)
 
     def landmark_visibility(self, depth: np.ndarray, points_cam: np.ndarray, px: np.ndarray) -> np.ndarray:
-        """Visible = inside the image and no rendered surface in a 3x3 window around the pixel is
-        more than VISIBILITY_TOLERANCE_M in front of the landmark."""
-        d = depth[..., 0] if depth.ndim == 3 else depth
-        vis = np.zeros(len(px), dtype=np.float32)
-        for i, ((u, v), z) in enumerate(zip(px, points_cam[:, 2], strict=True)):
-            ui, vi = int(round(u)), int(round(v))
-            if not (0 <= ui < self.width and 0 <= vi < self.height) or z <= 0:
-                continue
-            win = d[max(vi - 1, 0) : vi + 2, max(ui - 1, 0) : ui + 2]
-            vis[i] = float(win.max() >= z - VISIBILITY_TOLERANCE_M)
-        return vis
+        return geometry.landmark_visibility(depth, points_cam, px, VISIBILITY_TOLERANCE_M)
 
     # ---- rendering -----------------------------------------------------------------------------
     def _render_rgb_depth(self, with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
