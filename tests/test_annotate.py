@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from lerobot_p3po import cli
-from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.annotation import Annotation, AnnotationError
 from lerobot_p3po.annotation import page as annotate
 from lerobot_p3po.errors import P3POError
 
@@ -100,10 +100,20 @@ def test_points_write_json_and_png_in_original_pixels(image_ds, tmp_path):
     assert d["image_size"] == [SIZE, SIZE]
     assert (d["source_repo_id"], d["episode"], d["frame"], d["camera"]) == (REPO, 1, 2, "observation.image")
     assert d["created"] and d["image_file"] == "ann.png" and d["landmarks"] is None
+    assert d["object_ids"] is None  # not given: the pipeline groups the points by proximity
     png = cv2.cvtColor(cv2.imread(str(out.with_suffix(".png"))), cv2.COLOR_BGR2RGB)
     np.testing.assert_array_equal(png, picture(1, 2))  # image datasets are lossless: exact frame
     ann = Annotation.load(out)
     assert ann.labels == ["handle", "lid"] and ann.image.shape == (SIZE, SIZE, 3)
+
+
+def test_points_with_object_ids(image_ds, tmp_path, capsys):
+    out = tmp_path / "obj.json"
+    annotate.main(cmd(image_ds, out, "--points=[[10, 10], [20, 20], [90, 90]]", "--object_ids=[4, 4, 1]"))
+    assert json.loads(out.read_text())["object_ids"] == [0, 0, 1]  # renumbered by first appearance
+    assert "on 2 objects [0, 0, 1]" in capsys.readouterr().out
+    annotate.main(cmd(image_ds, out, "--points=[[10, 10], [20, 20]]", "--object_ids=1,0"))
+    assert Annotation.load(out).object_ids == [0, 1]
 
 
 def test_video_frame_is_the_asked_one(video_ds, tmp_path):
@@ -159,6 +169,15 @@ def test_from_landmarks_is_a_perfect_click(image_ds, tmp_path):
     (["--from_landmarks=left_fingertip,left_fingertip"], "names a landmark twice"),
     (["--from_landmarks=cube_top_center", "--points=[[1, 1]]"], "either --points or --from_landmarks"),
     (["--from_landmarks=cube_top_center", "--labels=a"], "--labels goes with --points"),
+    (["--points=[[10, 10], [20, 20], [30, 30]]", "--object_ids=[0, 1]"],
+     "--object_ids has 2 ids but --points has 3 points: give one object id per point"),
+    (["--points=[[10, 10], [20, 20]]", "--object_ids=[0, 0.5]"], "--object_ids must be a list of non-negative"),
+    (["--points=[[10, 10], [20, 20]]", "--object_ids=[puck, hand]"], "--object_ids must be a list of non-negative"),
+    (["--points=[[10, 10], [20, 20]]", "--object_ids=[true, 0]"], "--object_ids must be a list of non-negative"),
+    (["--points=[[10, 10], [20, 20]]", "--object_ids=0,-1"], "--object_ids must be a list of non-negative"),
+    (["--object_ids=[0]"], "--object_ids goes with --points, not with the page"),
+    (["--from_landmarks=cube_top_center", "--object_ids=[0]"], "--object_ids goes with --points, not with "
+                                                                "--from_landmarks"),
 ])
 def test_bad_input_is_one_line_error(video_ds, tmp_path, capsys, flags, message):
     out = tmp_path / "ann.json"
@@ -207,6 +226,37 @@ def test_no_landmarks_column(tmp_path, capsys):
     assert "has no observation.landmarks_px column" in line
 
 
+def small_annotation(**kw) -> Annotation:
+    return Annotation(points=[[1.0, 1.0], [5.0, 5.0], [9.0, 9.0]], labels=["a", "b", "c"], image_size=[16, 16], **kw)
+
+
+@pytest.mark.parametrize("object_ids, message", [
+    ([0, 1], "3 points but 2 object_ids: give one object id per point"),
+    ([0, 0, 1, 1], "3 points but 4 object_ids"),
+    ([0, 1.0, 1], "object_ids must be a list of non-negative integers, one per point, got [0, 1.0, 1]"),
+    (["puck", "puck", "hand"], "object_ids must be a list of non-negative integers"),
+    ([True, False, True], "object_ids must be a list of non-negative integers"),
+    ([0, -1, 1], "object_ids must be a list of non-negative integers"),
+    ("001", "object_ids must be a list of non-negative integers"),
+])
+def test_bad_object_ids_are_one_line_errors(tmp_path, object_ids, message):
+    with pytest.raises(AnnotationError) as e:
+        small_annotation(object_ids=object_ids).validate()
+    assert message in str(e.value) and "\n" not in str(e.value)
+    path = small_annotation(object_ids=[0, 0, 1]).save(tmp_path / "a.json")  # a hand-edited file: the same
+    d = json.loads(path.read_text())
+    d["object_ids"] = object_ids
+    path.write_text(json.dumps(d))
+    with pytest.raises(AnnotationError, match="object_ids"):
+        Annotation.load(path)
+
+
+def test_object_ids_round_trip(tmp_path):
+    assert small_annotation(object_ids=None).validate().object_ids is None
+    path = small_annotation(object_ids=[0, 1, 0]).save(tmp_path / "a.json")
+    assert Annotation.load(path).object_ids == [0, 1, 0]
+
+
 # ---- the page server's API (the browser test drives the page itself) -----------------------------
 
 
@@ -248,18 +298,23 @@ def test_server_validates_then_saves_and_exits(image_ds, tmp_path):
         ({"points": [[1, 500]], "labels": ["a"]}, "outside the 224x224 image"),
         ({"points": [["x", 1]], "labels": ["a"]}, "points must be [x, y] numbers"),
         ({"nothing": 1}, "no points/labels"),
+        ({"points": [[1, 1], [9, 9]], "labels": ["a", "b"], "object_ids": [0]}, "2 points but 1 object_ids"),
+        ({"points": [[1, 1], [9, 9]], "labels": ["a", "b"], "object_ids": ["x", "y"]}, "non-negative integers"),
+        ({"points": [[1, 1], [9, 9]], "labels": ["a", "b"], "object_ids": 1}, "non-negative integers"),
     ]:
         status, reply = http(server.url + "api/save", body)
         assert status == 400 and message in json.loads(reply)["error"], reply
     assert not out.exists() and thread.is_alive()  # errors keep the page open
 
-    status, reply = http(server.url + "api/save", {"points": [[3.25, 4.75], [100, 200]], "labels": ["a", "b"]})
-    assert status == 200 and json.loads(reply)["num_points"] == 2
+    status, reply = http(server.url + "api/save", {"points": [[3.25, 4.75], [100, 200], [50, 50]],
+                                                   "labels": ["a", "b", "c"], "object_ids": [7, 3, 7]})
+    assert status == 200 and json.loads(reply)["num_points"] == 3
     thread.join(timeout=10)
     assert not thread.is_alive()  # saving ends the command
     ann = Annotation.load(out)
-    assert ann.points == [[3.25, 4.75], [100.0, 200.0]] and ann.labels == ["a", "b"]
-    assert (ann.episode, ann.frame) == (0, 1) and result["ann"].labels == ["a", "b"]
+    assert ann.points == [[3.25, 4.75], [100.0, 200.0], [50.0, 50.0]] and ann.labels == ["a", "b", "c"]
+    assert ann.object_ids == [0, 1, 0]  # renumbered 0..G-1 in order of first appearance
+    assert (ann.episode, ann.frame) == (0, 1) and result["ann"].labels == ["a", "b", "c"]
 
 
 def test_server_timeout_writes_nothing(image_ds, tmp_path):

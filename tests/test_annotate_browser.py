@@ -6,6 +6,7 @@ browser is never downloaded. Screenshots land in the test's tmp folder (path pri
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -91,9 +92,11 @@ class Command:
             self.proc.wait(timeout=10)
 
 
-def test_click_drag_delete_label_undo_save(dataset, tmp_path):
+@contextlib.contextmanager
+def annotate_page(dataset: Path, out: Path):
+    """The command annotating frame 1 into `out`, and a headless Chromium on its page, laid out;
+    yields (command, page, the page's JavaScript errors)."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (no browser download needed)")
-    out = tmp_path / "ann.json"
     cmd = Command([f"--dataset.repo_id={REPO}", f"--dataset.root={dataset}", "--frame=1", f"--output={out}",
                    "--open_browser=false", "--timeout_s=300"])
     try:
@@ -107,96 +110,166 @@ def test_click_drag_delete_label_undo_save(dataset, tmp_path):
             page.wait_for_function("document.getElementById('frame').naturalWidth > 0 && "
                                    "document.getElementById('overlay').getAttribute('viewBox')")
             page.wait_for_function("document.getElementById('frame').getBoundingClientRect().width > 224")
-            box = page.locator("#frame").bounding_box()
-            scale = box["width"] / W
-            assert scale >= 2 and scale == int(scale), scale  # scaled up by a whole factor: crisp pixels
-
-            def at(x: float, y: float) -> tuple[float, float]:  # screen position of image pixel (x, y)
-                return box["x"] + (x + 0.5) * scale, box["y"] + (y + 0.5) * scale
-
-            def count() -> int:
-                return int(page.locator("#count").inner_text())
-
-            def rows() -> list[tuple[str, list[float]]]:
-                result = []
-                for row in page.locator("#points li").all():
-                    xy = [float(v) for v in row.locator(".xy").inner_text().split(",")]
-                    result.append((row.locator("input").input_value(), xy))
-                return result
-
-            a, b, c, d, e = (40, 30), (100.25, 60.75), (180, 190), (20, 200), (200, 20)
-            b2, f = (120.5, 95.5), (60, 150)
-            # five clicks, each waited until its point is listed
-            t0 = time.perf_counter()
-            for i, p in enumerate((a, b, c, d, e)):
-                page.mouse.click(*at(*p))
-                page.wait_for_function(f"document.getElementById('count').textContent === '{i + 1}'")
-            five_clicks_s = time.perf_counter() - t0
-            assert five_clicks_s < 5.0
-            assert [lab for lab, _ in rows()] == ["p0", "p1", "p2", "p3", "p4"]
-
-            page.mouse.move(*at(*b))  # drag b to b2
-            page.mouse.down()
-            page.mouse.move(*at(*b2), steps=8)
-            page.mouse.up()
-            page.mouse.click(*at(*d))  # select d, Delete key removes it
-            page.keyboard.press("Delete")
-            assert count() == 4
-            page.mouse.click(*at(*e))  # select e, the button removes it
-            page.click("#delete")
-            assert count() == 3
-            page.click("#undo")  # e comes back
-            assert count() == 4
-            page.locator("#points li").nth(0).locator("input").fill("handle")
-            page.locator("#points li").nth(3).locator("input").fill("p1")  # a duplicate: Save refuses
-            page.click("#save")
-            page.wait_for_function("document.getElementById('status').classList.contains('error')")
-            assert "labels must be unique" in page.locator("#status").inner_text()
-            assert not out.exists() and cmd.proc.poll() is None
-            page.locator("#points li").nth(3).locator("input").fill("tip")
-            page.mouse.click(*at(*f))  # a mistaken click; Ctrl+Z takes it back
-            assert count() == 5
-            page.keyboard.press("Control+z")
-            assert count() == 4
-            # the wheel zooms about the pointer; clicks still land on the right pixel; 0 fits again
-            page.mouse.move(*at(*c))
-            page.mouse.wheel(0, -120)
-            page.wait_for_function(f"document.getElementById('frame').getBoundingClientRect().width > {box['width']}")
-            zbox = page.locator("#frame").bounding_box()
-            zs = zbox["width"] / W
-            assert zs == scale + 1
-            cx, cy = zbox["x"] + (c[0] + 0.5) * zs, zbox["y"] + (c[1] + 0.5) * zs
-            assert 0 < cx < 1280 - 380 and 40 < cy < 800  # scrolled to keep c in view (edges clamp)
-            g = (170.25, 185.75)
-            page.mouse.click(zbox["x"] + (g[0] + 0.5) * zs, zbox["y"] + (g[1] + 0.5) * zs)
-            assert count() == 5 and np.allclose(rows()[4][1], g, atol=0.01)
-            page.click("#undo")
-            page.keyboard.press("0")
-            page.wait_for_function(f"document.getElementById('frame').getBoundingClientRect().width === {box['width']}")
-            box = page.locator("#frame").bounding_box()
-            assert count() == 4
-
-            expected = [("handle", a), ("p1", b2), ("p2", c), ("tip", e)]
-            for (lab, xy), (want_lab, want_xy) in zip(rows(), expected, strict=True):
-                assert lab == want_lab and np.allclose(xy, want_xy, atol=0.01), (lab, xy)
-            page.mouse.move(*at(150, 120))
-            page.screenshot(path=str(tmp_path / "annotate_before_save.png"))
-            page.click("#save")
-            page.wait_for_function("document.getElementById('status').classList.contains('ok')")
-            assert "saved 4 points" in page.locator("#status").inner_text()
-            page.screenshot(path=str(tmp_path / "annotate_saved.png"))
+            yield cmd, page, errors
             browser.close()
-        assert not errors, errors
-        cmd.wait_for(r"wrote .*ann\.json", timeout=30)
-        assert cmd.proc.wait(timeout=30) == 0  # saving ends the command
     finally:
         cmd.kill()
+
+
+def test_click_drag_delete_label_undo_save(dataset, tmp_path):
+    out = tmp_path / "ann.json"
+    with annotate_page(dataset, out) as (cmd, page, errors):
+        box = page.locator("#frame").bounding_box()
+        scale = box["width"] / W
+        assert scale >= 2 and scale == int(scale), scale  # scaled up by a whole factor: crisp pixels
+
+        def at(x: float, y: float) -> tuple[float, float]:  # screen position of image pixel (x, y)
+            return box["x"] + (x + 0.5) * scale, box["y"] + (y + 0.5) * scale
+
+        def count() -> int:
+            return int(page.locator("#count").inner_text())
+
+        def rows() -> list[tuple[str, list[float]]]:
+            result = []
+            for row in page.locator("#points li").all():
+                xy = [float(v) for v in row.locator(".xy").inner_text().split(",")]
+                result.append((row.locator("input").input_value(), xy))
+            return result
+
+        a, b, c, d, e = (40, 30), (100.25, 60.75), (180, 190), (20, 200), (200, 20)
+        b2, f = (120.5, 95.5), (60, 150)
+        # five clicks, each waited until its point is listed
+        t0 = time.perf_counter()
+        for i, p in enumerate((a, b, c, d, e)):
+            page.mouse.click(*at(*p))
+            page.wait_for_function(f"document.getElementById('count').textContent === '{i + 1}'")
+        five_clicks_s = time.perf_counter() - t0
+        assert five_clicks_s < 5.0
+        assert [lab for lab, _ in rows()] == ["p0", "p1", "p2", "p3", "p4"]
+
+        page.mouse.move(*at(*b))  # drag b to b2
+        page.mouse.down()
+        page.mouse.move(*at(*b2), steps=8)
+        page.mouse.up()
+        page.mouse.click(*at(*d))  # select d, Delete key removes it
+        page.keyboard.press("Delete")
+        assert count() == 4
+        page.mouse.click(*at(*e))  # select e, the button removes it
+        page.click("#delete")
+        assert count() == 3
+        page.click("#undo")  # e comes back
+        assert count() == 4
+        page.locator("#points li").nth(0).locator("input").fill("handle")
+        page.locator("#points li").nth(3).locator("input").fill("p1")  # a duplicate: Save refuses
+        page.click("#save")
+        page.wait_for_function("document.getElementById('status').classList.contains('error')")
+        assert "labels must be unique" in page.locator("#status").inner_text()
+        assert not out.exists() and cmd.proc.poll() is None
+        page.locator("#points li").nth(3).locator("input").fill("tip")
+        page.mouse.click(*at(*f))  # a mistaken click; Ctrl+Z takes it back
+        assert count() == 5
+        page.keyboard.press("Control+z")
+        assert count() == 4
+        # the wheel zooms about the pointer; clicks still land on the right pixel; 0 fits again
+        page.mouse.move(*at(*c))
+        page.mouse.wheel(0, -120)
+        page.wait_for_function(f"document.getElementById('frame').getBoundingClientRect().width > {box['width']}")
+        zbox = page.locator("#frame").bounding_box()
+        zs = zbox["width"] / W
+        assert zs == scale + 1
+        cx, cy = zbox["x"] + (c[0] + 0.5) * zs, zbox["y"] + (c[1] + 0.5) * zs
+        assert 0 < cx < 1280 - 380 and 40 < cy < 800  # scrolled to keep c in view (edges clamp)
+        g = (170.25, 185.75)
+        page.mouse.click(zbox["x"] + (g[0] + 0.5) * zs, zbox["y"] + (g[1] + 0.5) * zs)
+        assert count() == 5 and np.allclose(rows()[4][1], g, atol=0.01)
+        page.click("#undo")
+        page.keyboard.press("0")
+        page.wait_for_function(f"document.getElementById('frame').getBoundingClientRect().width === {box['width']}")
+        box = page.locator("#frame").bounding_box()
+        assert count() == 4
+
+        expected = [("handle", a), ("p1", b2), ("p2", c), ("tip", e)]
+        for (lab, xy), (want_lab, want_xy) in zip(rows(), expected, strict=True):
+            assert lab == want_lab and np.allclose(xy, want_xy, atol=0.01), (lab, xy)
+        page.mouse.move(*at(150, 120))
+        page.screenshot(path=str(tmp_path / "annotate_before_save.png"))
+        page.click("#save")
+        page.wait_for_function("document.getElementById('status').classList.contains('ok')")
+        assert "saved 4 points" in page.locator("#status").inner_text()
+        assert page.locator("#objects").inner_text() == "one object: grouped by proximity"
+        page.screenshot(path=str(tmp_path / "annotate_saved.png"))
+        cmd.wait_for(r"wrote .*ann\.json", timeout=30)
+        assert cmd.proc.wait(timeout=30) == 0  # saving ends the command
+    assert not errors, errors
 
     saved = json.loads(out.read_text())
     assert saved["labels"] == [lab for lab, _ in expected]
     np.testing.assert_allclose(saved["points"], [p for _, p in expected], atol=0.5)
     assert (saved["source_repo_id"], saved["episode"], saved["frame"]) == (REPO, 0, 1)
     assert saved["image_size"] == [H, W]
+    assert saved["object_ids"] is None  # one object on the page: the pipeline groups by proximity
     png = cv2.cvtColor(cv2.imread(str(out.with_suffix(".png"))), cv2.COLOR_BGR2RGB)
     np.testing.assert_array_equal(png, picture())
     print(f"five clicks listed in {five_clicks_s:.2f} s; screenshots in {tmp_path}")
+
+
+def test_object_groups(dataset, tmp_path):
+    """Points join the previous point's object; New object (button or N) starts one; a row's menu
+    moves a point; one colour per object; the saved object_ids are renumbered by first appearance."""
+    out = tmp_path / "groups.json"
+    with annotate_page(dataset, out) as (cmd, page, errors):
+        box = page.locator("#frame").bounding_box()
+        scale = box["width"] / W
+        rows = page.locator("#points li")
+
+        def click(x: float, y: float) -> None:
+            n = rows.count()
+            page.mouse.click(box["x"] + (x + 0.5) * scale, box["y"] + (y + 0.5) * scale)
+            page.wait_for_function(f"document.getElementById('count').textContent === '{n + 1}'")
+
+        def objects() -> list[int]:  # what each row's object menu shows
+            return [int(r.locator("select").input_value()) for r in rows.all()]
+
+        def colours(selector: str, prop: str) -> list[str]:
+            return page.eval_on_selector_all(selector, f"els => els.map((e) => getComputedStyle(e).{prop})")
+
+        click(95, 55)  # two points on the cube: one object
+        click(125, 85)
+        assert objects() == [0, 0]
+        assert page.locator("#objects").inner_text() == "one object: grouped by proximity"
+        page.click("#new-object")
+        assert page.locator("#objects").inner_text() == "the next click starts obj 1"
+        click(175, 185)  # the disc: a new object, and the point after it joins it
+        click(185, 195)
+        page.keyboard.press("n")
+        click(20, 200)
+        assert objects() == [0, 0, 1, 1, 2]
+        assert page.locator("#objects").inner_text() == "3 objects, tracked apart"
+
+        rows.nth(4).locator("select").select_option("0")  # the last point onto the cube after all
+        assert objects() == [0, 0, 1, 1, 0]
+        page.keyboard.press("Control+z")
+        assert objects() == [0, 0, 1, 1, 2]
+        page.keyboard.press("Control+z")
+        assert rows.count() == 4  # the click itself
+        click(20, 200)
+        assert objects() == [0, 0, 1, 1, 1]  # not armed any more: joins the previous point's object
+        rows.nth(4).locator("select").select_option("0")
+        rows.nth(0).locator("select").select_option(label="new")
+        assert objects() == [2, 0, 1, 1, 0]
+
+        swatch = colours("#points .swatch", "backgroundColor")
+        overlay = colours("#overlay g.mark text", "fill")
+        for shown in (swatch, overlay):  # one colour per object, different objects apart
+            assert len(set(shown)) == 3 and shown[1] == shown[4] and shown[2] == shown[3], shown
+        assert swatch == overlay
+        page.screenshot(path=str(tmp_path / "annotate_groups.png"))
+        page.click("#save")
+        page.wait_for_function("document.getElementById('status').classList.contains('ok')")
+        cmd.wait_for(r"wrote .*groups\.json .*on 3 objects \[0, 1, 2, 2, 1\]", timeout=30)
+        assert cmd.proc.wait(timeout=30) == 0
+    assert not errors, errors
+    saved = json.loads(out.read_text())
+    assert saved["object_ids"] == [0, 1, 2, 2, 1]  # renumbered 0..G-1 in order of first appearance
+    assert saved["labels"] == ["p0", "p1", "p2", "p3", "p4"]
+    print(f"screenshot in {tmp_path}")

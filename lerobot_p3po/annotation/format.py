@@ -25,6 +25,14 @@ class AnnotationError(P3POError):
     """Bad annotation input; the message is one line that says what to do."""
 
 
+def renumber_objects(ids: list | None) -> list[int] | None:
+    """Object ids as 0..G-1 in order of first appearance ([5, 5, 2] -> [0, 0, 1]); None stays None."""
+    if ids is None:
+        return None
+    first = list(dict.fromkeys(ids))
+    return [first.index(o) for o in ids]
+
+
 @dataclass
 class Annotation:
     points: list[list[float]]  # K x [x, y] in OpenCV pixel convention (pixel centres at integers)
@@ -34,7 +42,9 @@ class Annotation:
     episode: int = 0
     frame: int = 0
     camera: str = "observation.image"
-    object_ids: list[int] | None = None  # optional: which object each point belongs to
+    # optional: which object each point lies on (0..G-1). Points on one object are tracked and matched
+    # together, points on different objects apart; None: grouped by pixel proximity (imaging.group_points)
+    object_ids: list[int] | None = None
     landmarks: list[str] | None = None  # sim only: the ground-truth landmark each point came from
     created: str = field(default_factory=lambda: _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
     version: int = ANNOTATION_VERSION
@@ -69,6 +79,15 @@ class Annotation:
             )
         if len(set(self.labels)) != len(self.labels):
             raise AnnotationError(f"labels must be unique, got {self.labels}: rename the duplicates")
+        ids = self.object_ids
+        if ids is not None:
+            if not isinstance(ids, list) or not all(type(o) is int and o >= 0 for o in ids):  # no bools/floats
+                raise AnnotationError(f"object_ids must be a list of non-negative integers, one per point, "
+                                      f"got {ids!r}")
+            if len(ids) != self.num_points:
+                raise AnnotationError(
+                    f"{self.num_points} points but {len(ids)} object_ids: give one object id per point"
+                )
         outside = (pts[:, 0] < 0) | (pts[:, 0] > w - 1) | (pts[:, 1] < 0) | (pts[:, 1] > h - 1)
         if outside.any():
             i = int(np.flatnonzero(outside)[0])

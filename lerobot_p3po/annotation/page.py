@@ -5,10 +5,14 @@
 
 reads that frame and serves a page on 127.0.0.1 (the URL is printed; a browser opens when one
 can): click adds a point, drag moves it, Delete removes the selected one, labels are editable,
-Ctrl+Z undoes, Save validates and writes the annotation, and the command exits.
+N starts a new object (a point joins the previous point's object; each row's menu moves it), Ctrl+Z
+undoes, Save validates and writes the annotation, and the command exits. Points on one object are
+tracked together, points on different objects apart; with one object only, the annotation leaves
+object_ids out and the pipeline groups points by proximity.
 
 Without a person:
     --points='[[x, y], ...]' [--labels='["handle", "lid"]']   the given pixels
+        [--object_ids='[0, 0, 1]']                            and which object each lies on
     --from_landmarks=cube_top_center,left_fingertip           (sim) the ground-truth projections of
                                                               the frame's observation.landmarks_px
 
@@ -36,7 +40,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from lerobot_p3po.annotation.format import Annotation, AnnotationError
+from lerobot_p3po.annotation.format import Annotation, AnnotationError, renumber_objects
 from lerobot_p3po.errors import P3POError, parse_flags
 
 log = logging.getLogger("lerobot_p3po.annotation.page")
@@ -66,6 +70,7 @@ class AnnotateConfig:
     output: str = "annotation.json"  # the annotation file; the reference PNG is written beside it
     points: str | None = None  # JSON [[x, y], ...]: write the annotation without the page
     labels: str | None = None  # JSON list or comma-separated names, one per point (default p0, p1, ...)
+    object_ids: str | None = None  # JSON [0, 0, 1] or 0,0,1: the object each --points point lies on
     from_landmarks: str | None = None  # sim: comma-separated landmark names, ground truth as clicks
     host: str = "127.0.0.1"  # the page server listens here only
     port: int = 0  # 0: any free port
@@ -182,6 +187,17 @@ def parse_labels(text: str) -> list[str]:
     return labels
 
 
+def parse_object_ids(text: str) -> list[int]:
+    text = text.strip()
+    try:
+        ids = literal(text) if text.startswith("[") else [int(s) for s in text.split(",")]
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        ids = None
+    if not isinstance(ids, list) or not ids or not all(type(o) is int and o >= 0 for o in ids):
+        raise P3POError(f"--object_ids must be a list of non-negative integers like '[0, 0, 1]', got {text!r}")
+    return ids
+
+
 def default_labels(n: int) -> list[str]:
     return [f"p{i}" for i in range(n)]
 
@@ -220,8 +236,7 @@ def landmark_points(frame: Frame, names_text: str) -> tuple[list[list[float]], l
     owners = (feat.get("info") or {}).get("landmark_objects")
     object_ids = None
     if isinstance(owners, list) and len(owners) == len(available):
-        names = [owners[available.index(n)] for n in wanted]
-        object_ids = [list(dict.fromkeys(names)).index(o) for o in names]
+        object_ids = renumber_objects([owners[available.index(n)] for n in wanted])
     return points, wanted, object_ids
 
 
@@ -253,7 +268,8 @@ def output_path(text: str) -> Path:
 
 def report(ann: Annotation, path: Path) -> None:
     pts = ", ".join(f"{lab}=({x:.2f}, {y:.2f})" for lab, (x, y) in zip(ann.labels, ann.points, strict=True))
-    print(f"wrote {path} ({ann.num_points} points: {pts}) and {path.with_suffix('.png').name} beside it")
+    objects = f" on {len(set(ann.object_ids))} objects {ann.object_ids}" if ann.object_ids is not None else ""
+    print(f"wrote {path} ({ann.num_points} points: {pts}{objects}) and {path.with_suffix('.png').name} beside it")
 
 
 # ---- the page ---------------------------------------------------------------------------------------
@@ -307,7 +323,8 @@ class AnnotationServer:
         labels = [s.strip() for s in labels]
         if any(not s for s in labels):
             raise AnnotationError("a label is empty: give every point a name")
-        ann = build_annotation(self.frame, pts, labels).validate()
+        ann = build_annotation(self.frame, pts, labels, object_ids=body.get("object_ids")).validate()
+        ann.object_ids = renumber_objects(ann.object_ids)  # 0..G-1 in order of first appearance
         ann.save(self.output)
         self.saved = ann
         return ann
@@ -409,12 +426,21 @@ def run(cfg: AnnotateConfig) -> Annotation:
         what = ("--from_landmarks (labels are the landmark names)" if cfg.from_landmarks
                 else "the page (edit labels there)")
         raise P3POError(f"--labels goes with --points, not with {what}")
+    if cfg.object_ids is not None and cfg.points is None:
+        what = ("--from_landmarks (objects come from the recorder's landmark_objects)" if cfg.from_landmarks
+                else "the page (press N there to start a new object)")
+        raise P3POError(f"--object_ids goes with --points, not with {what}")
     pts = parse_points(cfg.points) if cfg.points is not None else None  # fail before decoding
     labels = parse_labels(cfg.labels) if cfg.labels is not None else None
+    object_ids = parse_object_ids(cfg.object_ids) if cfg.object_ids is not None else None
+    if object_ids is not None and len(object_ids) != len(pts):
+        raise P3POError(f"--object_ids has {len(object_ids)} ids but --points has {len(pts)} points: "
+                        "give one object id per point")
     frame = read_frame(cfg.dataset.repo_id, cfg.dataset.root, cfg.episode, cfg.frame, cfg.camera)
 
     if pts is not None:
-        ann = build_annotation(frame, pts, labels if labels is not None else default_labels(len(pts)))
+        ann = build_annotation(frame, pts, labels if labels is not None else default_labels(len(pts)),
+                               object_ids=renumber_objects(object_ids))
         ann.save(out)
     elif cfg.from_landmarks is not None:
         pts, names, object_ids = landmark_points(frame, cfg.from_landmarks)
@@ -424,7 +450,8 @@ def run(cfg: AnnotateConfig) -> Annotation:
         server = AnnotationServer(frame, out, cfg.host, cfg.port)
         h, w = frame.image.shape[:2]
         print(f"annotate {frame.repo_id} episode {frame.episode} frame {frame.frame} {frame.camera} ({w}x{h})")
-        print(f"open {server.url}  (click: add point, drag: move, Delete: remove, Ctrl+Z: undo, Save: write)")
+        print(f"open {server.url}  (click: add point, drag: move, Delete: remove, N: new object, Ctrl+Z: undo, "
+              "Save: write)")
         print(f"remote machine? `ssh -L {server.httpd.server_address[1]}:127.0.0.1:"
               f"{server.httpd.server_address[1]} HOST` and open the URL locally. Ctrl+C quits without saving.",
               flush=True)

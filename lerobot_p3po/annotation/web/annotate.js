@@ -1,6 +1,8 @@
 // P3-PO annotate page: click K points on one frame; the server validates and writes them.
 // Coordinates are ORIGINAL image pixels in the OpenCV convention: the centre of pixel (i, j) is
 // exactly (i, j), so the overlay's viewBox runs from -0.5 to W-0.5 and a click maps linearly.
+// Each point lies on an object (an integer id, one colour each); a new point joins the previous
+// point's object unless "New object" (N) is armed.
 "use strict";
 
 const PALETTE = ["#ff5a5f", "#4cd487", "#4c8dff", "#ffc53d", "#c77dff",
@@ -12,13 +14,14 @@ const SVG_NS = "http://www.w3.org/2000/svg";
 const $ = (id) => document.getElementById(id);
 const img = $("frame"), svg = $("overlay"), list = $("points"), statusEl = $("status");
 
-const state = { points: [], labels: [], selected: -1 };
+const state = { points: [], labels: [], objects: [], selected: -1 };
 const history = [];
 let W = 0, H = 0, zoom = null, scale = 1, drag = null, done = false, labelEdit = null, showLabels = true;
+let newObject = false;  // armed: the next click starts a new object
 
 // ---- state and undo --------------------------------------------------------------------------
 const snapshot = () => ({ points: state.points.map((p) => p.slice()), labels: state.labels.slice(),
-                          selected: state.selected });
+                          objects: state.objects.slice(), selected: state.selected });
 function pushHistory(snap) {
   history.push(snap || snapshot());
   if (history.length > 1000) history.shift();
@@ -35,10 +38,15 @@ function nextLabel() {
   while (used.has("p" + i)) i++;
   return "p" + i;
 }
+const objectIds = () => [...new Set(state.objects)].sort((a, b) => a - b);
+const freshObject = () => (state.objects.length ? Math.max(...state.objects) + 1 : 0);
+const colourOf = (i) => PALETTE[state.objects[i] % PALETTE.length];
 function addPoint(x, y) {
   pushHistory();
   state.points.push([x, y]);
   state.labels.push(nextLabel());
+  state.objects.push(newObject ? freshObject() : state.objects.at(-1) ?? 0);
+  newObject = false;
   state.selected = state.points.length - 1;
   render();
   return state.selected;
@@ -48,7 +56,20 @@ function removePoint(i) {
   pushHistory();
   state.points.splice(i, 1);
   state.labels.splice(i, 1);
+  state.objects.splice(i, 1);
   state.selected = state.points.length ? Math.min(i, state.points.length - 1) : -1;
+  render();
+}
+function setObject(i, id) {
+  if (done || state.objects[i] === id) return;
+  pushHistory();
+  state.objects[i] = id;
+  setStatus("");
+  render();
+}
+function toggleNewObject() {
+  if (done) return;
+  newObject = !newObject;
   render();
 }
 const clampX = (x) => Math.min(Math.max(x, 0), W - 1);
@@ -80,7 +101,7 @@ function renderOverlay() {
   svg.replaceChildren();
   const k = 1 / scale;  // image pixels per screen pixel
   state.points.forEach(([x, y], i) => {
-    const colour = PALETTE[i % PALETTE.length], sel = i === state.selected;
+    const colour = colourOf(i), sel = i === state.selected;
     const g = el("g", { class: "mark" + (sel ? " selected" : ""), "data-i": i }, svg);
     if (sel) el("circle", { cx: x, cy: y, r: 9 * k, fill: "none", stroke: "#fff", "stroke-width": 1.5 }, g);
     el("circle", { cx: x, cy: y, r: 5.5 * k, fill: "none", stroke: "#000", "stroke-width": 3, opacity: 0.55 }, g);
@@ -98,15 +119,27 @@ function labelProblems() {  // per-index message for empty or duplicated labels
   return state.labels.map((s) => (!s.trim() ? "empty label" : counts[s.trim()] > 1 ? "duplicate label" : ""));
 }
 function renderList() {
-  const n = state.points.length, problems = labelProblems();
+  const n = state.points.length, problems = labelProblems(), ids = objectIds();
+  const choices = [...ids, freshObject()], choicesKey = choices.join();
   while (list.children.length > n) list.lastChild.remove();
   while (list.children.length < n) list.appendChild(makeRow());
   [...list.children].forEach((row, i) => {
     row.dataset.i = i;
     row.classList.toggle("selected", i === state.selected);
     const sw = row.querySelector(".swatch");
-    sw.style.background = PALETTE[i % PALETTE.length];
+    sw.style.background = colourOf(i);
     sw.textContent = i;
+    const menu = row.querySelector("select");
+    if (menu.dataset.choices !== choicesKey) {  // the objects in use, then a new one
+      menu.replaceChildren(...choices.map((id, k) => {
+        const opt = new Option(k < ids.length ? "obj " + id : "new", id);
+        opt.style.color = PALETTE[id % PALETTE.length];
+        return opt;
+      }));
+      menu.dataset.choices = choicesKey;
+    }
+    menu.value = state.objects[i];
+    menu.style.color = colourOf(i);
     const input = row.querySelector("input");
     if (input.value !== state.labels[i] && document.activeElement !== input) input.value = state.labels[i];
     input.classList.toggle("bad", !!problems[i]);
@@ -116,6 +149,10 @@ function renderList() {
   });
   $("count").textContent = n;
   $("empty").hidden = n > 0;
+  $("objects").textContent = newObject ? `the next click starts obj ${freshObject()}`
+    : !n ? "" : ids.length > 1 ? `${ids.length} objects, tracked apart` : "one object: grouped by proximity";
+  $("new-object").classList.toggle("armed", newObject);
+  $("new-object").setAttribute("aria-pressed", newObject);
   $("undo").disabled = !history.length;
   $("delete").disabled = state.selected < 0;
 }
@@ -126,6 +163,7 @@ function render() {
 function makeRow() {
   const row = document.createElement("li");
   row.innerHTML = '<span class="swatch"></span><input type="text" spellcheck="false" autocomplete="off">' +
+                  '<select title="The object this point lies on"></select>' +
                   '<span class="xy"></span><button type="button" class="remove" title="Remove this point">×</button>';
   const idx = () => Number(row.dataset.i);
   const input = row.querySelector("input");
@@ -144,6 +182,11 @@ function makeRow() {
   input.addEventListener("blur", () => { labelEdit = null; });
   input.addEventListener("keydown", (e) => {
     if (e.key === "Enter" || e.key === "Escape") input.blur();
+  });
+  const menu = row.querySelector("select");
+  menu.addEventListener("change", () => {
+    setObject(idx(), Number(menu.value));
+    menu.blur();  // give the keys back to the page
   });
   row.querySelector(".remove").addEventListener("click", () => removePoint(idx()));
   return row;
@@ -237,12 +280,13 @@ svg.addEventListener("contextmenu", (e) => {  // right-click a point: remove it
 document.addEventListener("keydown", (e) => {
   const mod = e.ctrlKey || e.metaKey;
   if (mod && e.key.toLowerCase() === "s") { e.preventDefault(); save(); return; }
-  if (e.target instanceof HTMLInputElement) return;  // typing a label: the input's own keys
+  if (e.target instanceof HTMLInputElement || e.target instanceof HTMLSelectElement) return;  // their own keys
   if (mod && !e.shiftKey && e.key.toLowerCase() === "z") { e.preventDefault(); undo(); return; }
   if (mod || done) return;
   const i = state.selected;
   if ((e.key === "Delete" || e.key === "Backspace") && i >= 0) { e.preventDefault(); removePoint(i); return; }
-  if (e.key === "Escape") { state.selected = -1; render(); return; }
+  if (e.key === "Escape") { state.selected = -1; newObject = false; render(); return; }
+  if (e.key === "n" || e.key === "N") { toggleNewObject(); return; }
   if (e.key === "+" || e.key === "=") { setZoom(scale + 1); return; }
   if (e.key === "-") { setZoom(scale - 1); return; }
   if (e.key === "0") { setZoom(null); return; }
@@ -261,6 +305,7 @@ document.addEventListener("keydown", (e) => {
 // ---- buttons and saving ------------------------------------------------------------------------
 $("undo").addEventListener("click", undo);
 $("delete").addEventListener("click", () => removePoint(state.selected));
+$("new-object").addEventListener("click", toggleNewObject);
 $("zoom-in").addEventListener("click", () => setZoom(scale + 1));
 $("zoom-out").addEventListener("click", () => setZoom(scale - 1));
 $("zoom-fit").addEventListener("click", () => setZoom(null));
@@ -273,7 +318,9 @@ async function save() {
   try {
     res = await fetch("api/save", {
       method: "POST", headers: { "Content-Type": "application/json" },
-      body: JSON.stringify({ points: state.points, labels: state.labels.map((s) => s.trim()) }),
+      body: JSON.stringify({ points: state.points, labels: state.labels.map((s) => s.trim()),
+                             // one object: no groups (the pipeline groups by proximity)
+                             object_ids: objectIds().length > 1 ? state.objects : null }),
     });
     body = await res.json();
   } catch (err) {
