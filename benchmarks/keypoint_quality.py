@@ -41,7 +41,7 @@ from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 from lerobot_p3po.scoring import metrics
 
 # The benchmark's point set (benchmarks/run_all.sh, the policy's input).
-NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip", "right_fingertip"]
+NAMES = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip", "right_fingertip"]
 SEL = [LANDMARK_NAMES.index(n) for n in NAMES]
 # The success table's evaluation conditions (benchmarks/success_table.py), as env arguments.
 VARIANTS = {

@@ -14,7 +14,7 @@ TRAIN_MINUTES=${TRAIN_MINUTES:-13}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
 # Points on surfaces only: the free-space gripper_center has no appearance to track and no depth to read.
-POINTS=cube_top_center,cube_top_corner_pp,cube_top_corner_mm,left_fingertip,right_fingertip
+POINTS=object_top_center,object_top_corner_pp,object_top_corner_mm,left_fingertip,right_fingertip
 
 # 1. 30 in-domain demonstrations (seeds 0, 1, ...), their keypoints, and the image-only copy.
 [ -d "$OUT/xarm_lift" ] || $BIN/lerobot-p3po record --env.type=xarm --dataset.repo_id=local/xarm_lift \

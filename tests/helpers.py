@@ -18,7 +18,7 @@ from lerobot_p3po.pipeline import PipelineSettings
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 K, A = 4, 4
-LANDMARKS = ["cube_top_center", "cube_top_corner_pp", "left_fingertip", "right_fingertip"]
+LANDMARKS = ["object_top_center", "object_top_corner_pp", "left_fingertip", "right_fingertip"]
 
 
 def run(cmd: list[str], timeout: float = 300, env: dict | None = None, cwd: Path | None = None
@@ -85,7 +85,7 @@ def make_keypoint_dataset(
                     "observation.state": rng.normal(size=4).astype(np.float32),
                     **({"observation.image": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)} if camera else {}),
                     "action": np.tanh(start[:A] + 0.1 * t).astype(np.float32),
-                    "task": "Lift the cube.",
+                    "task": "Lift the object.",
                 }
             )
         ds.save_episode()

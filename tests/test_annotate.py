@@ -18,7 +18,7 @@ from lerobot_p3po.annotation import page as annotate
 from lerobot_p3po.errors import P3POError
 
 REPO = "local/annotate_test"
-LANDMARKS = ("cube_top_center", "left_fingertip", "gripper_center")
+LANDMARKS = ("object_top_center", "left_fingertip", "gripper_center")
 EPISODES, FRAMES, SIZE = 2, 3, 224
 
 
@@ -137,11 +137,11 @@ def test_other_camera(video_ds, tmp_path):
 
 def test_from_landmarks_is_a_perfect_click(image_ds, tmp_path):
     out = tmp_path / "lm.json"
-    annotate.main(cmd(image_ds, out, "--episode=1", "--frame=2", "--from_landmarks=left_fingertip,cube_top_center"))
+    annotate.main(cmd(image_ds, out, "--episode=1", "--frame=2", "--from_landmarks=left_fingertip,object_top_center"))
     d = json.loads(out.read_text())
     lm = landmarks(1, 2)
     assert d["points"] == [[float(lm[2]), float(lm[3])], [float(lm[0]), float(lm[1])]]  # order as asked
-    assert d["labels"] == d["landmarks"] == ["left_fingertip", "cube_top_center"]
+    assert d["labels"] == d["landmarks"] == ["left_fingertip", "object_top_center"]
 
 
 # ---- errors: one line each ------------------------------------------------------------------------
@@ -163,12 +163,12 @@ def test_from_landmarks_is_a_perfect_click(image_ds, tmp_path):
     (["--points=[10, 10]"], "--points must be a list of [x, y] pairs"),
     (["--points=nonsense"], "--points must be JSON like"),
     (["--points=[]"], "--points must be a list of [x, y] pairs"),
-    (["--from_landmarks=cube_top_center,door_handle"],
-     "unknown landmark(s) door_handle: choose from cube_top_center, left_fingertip, gripper_center"),
+    (["--from_landmarks=object_top_center,door_handle"],
+     "unknown landmark(s) door_handle: choose from object_top_center, left_fingertip, gripper_center"),
     (["--from_landmarks=gripper_center"], "is outside the 224x224 image"),
     (["--from_landmarks=left_fingertip,left_fingertip"], "names a landmark twice"),
-    (["--from_landmarks=cube_top_center", "--points=[[1, 1]]"], "either --points or --from_landmarks"),
-    (["--from_landmarks=cube_top_center", "--labels=a"], "--labels goes with --points"),
+    (["--from_landmarks=object_top_center", "--points=[[1, 1]]"], "either --points or --from_landmarks"),
+    (["--from_landmarks=object_top_center", "--labels=a"], "--labels goes with --points"),
     (["--points=[[10, 10], [20, 20], [30, 30]]", "--object_ids=[0, 1]"],
      "--object_ids has 2 ids but --points has 3 points: give one object id per point"),
     (["--points=[[10, 10], [20, 20]]", "--object_ids=[0, 0.5]"], "--object_ids must be a list of non-negative"),
@@ -176,7 +176,7 @@ def test_from_landmarks_is_a_perfect_click(image_ds, tmp_path):
     (["--points=[[10, 10], [20, 20]]", "--object_ids=[true, 0]"], "--object_ids must be a list of non-negative"),
     (["--points=[[10, 10], [20, 20]]", "--object_ids=0,-1"], "--object_ids must be a list of non-negative"),
     (["--object_ids=[0]"], "--object_ids goes with --points, not with the page"),
-    (["--from_landmarks=cube_top_center", "--object_ids=[0]"], "--object_ids goes with --points, not with "
+    (["--from_landmarks=object_top_center", "--object_ids=[0]"], "--object_ids goes with --points, not with "
                                                                 "--from_landmarks"),
 ])
 def test_bad_input_is_one_line_error(video_ds, tmp_path, capsys, flags, message):
@@ -222,7 +222,7 @@ def test_no_landmarks_column(tmp_path, capsys):
     ds.save_episode()
     ds.finalize()
     line = cli_error(capsys, ["--dataset.repo_id=local/plain", f"--dataset.root={tmp_path / 'plain'}",
-                              f"--output={tmp_path / 'a.json'}", "--from_landmarks=cube_top_center"])
+                              f"--output={tmp_path / 'a.json'}", "--from_landmarks=object_top_center"])
     assert "has no observation.landmarks_px column" in line
 
 
@@ -366,7 +366,7 @@ def test_from_landmarks_on_a_recorded_sim_episode(tmp_path):
                         "--dataset.repo_id=local/xarm_lift", f"--dataset.root={root}", "--num_episodes=1",
                         "--seed=0"], check=False, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
-    names = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip", "right_fingertip"]
+    names = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip", "right_fingertip"]
     assert set(names) <= set(LANDMARK_NAMES)
     out = tmp_path / "ann.json"
     annotate.main(["--dataset.repo_id=local/xarm_lift", f"--dataset.root={root}", "--frame=5",

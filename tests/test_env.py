@@ -49,7 +49,7 @@ def test_landmark_depth_matches_rendered_depth(env):
         obs, _ = env.reset(seed=seed)
         cam = env.landmarks_camera()
         px = obs["landmarks_px"].reshape(-1, 2)
-        i = LANDMARK_NAMES.index("cube_top_center")
+        i = LANDMARK_NAMES.index("object_top_center")
         assert obs["landmarks_visible"][i] == 1.0
         d = _bilinear(obs["depth"][..., 0], *px[i])
         assert abs(d - cam[i, 2]) < 0.003, (seed, d, cam[i, 2])
@@ -89,7 +89,7 @@ def test_intrinsics_and_extrinsics_match_rendered_geometry(env):
     world = geometry.camera_to_world(geometry.unproject(pix, depth[vs.ravel(), us.ravel()], k), t)
     on_table = np.abs(world[:, 2] - TABLE_TOP_Z) < 0.005
     assert on_table.mean() > 0.9, on_table.mean()
-    centre_px = geometry.project(geometry.world_to_camera(env.cube_pos[None], t), k)[0]
+    centre_px = geometry.project(geometry.world_to_camera(env.object_pos[None], t), k)[0]
     u, v = np.round(centre_px).astype(int)
     cube_colour = np.array(env.opts.cube_rgba[:3]) * 255
     # Flat shading scales the colour; compare chromaticity of the pixel with the material's.
@@ -101,7 +101,7 @@ def test_variant_flags_change_the_render():
     base = XarmLiftEnv(render_depth=False)
     ref, _ = base.reset(seed=3)
     base.close()
-    i = LANDMARK_NAMES.index("cube_top_center")
+    i = LANDMARK_NAMES.index("object_top_center")
     u, v = np.round(ref["landmarks_px"].reshape(-1, 2)[i]).astype(int)
 
     purple = XarmLiftEnv(render_depth=False, cube_rgba=[0.6, 0.2, 0.7, 1.0])
@@ -124,13 +124,13 @@ def test_variant_flags_change_the_render():
     assert (obs["pixels"] != ref["pixels"]).any(axis=-1).sum() > 200
     for d in (d0, d1):  # on the table, apart from the cube
         assert abs(d[2] - TABLE_TOP_Z - clutter.opts.distractor_half_size) < 0.005
-        assert np.linalg.norm(d[:2] - clutter.cube_pos[:2]) > 0.06
+        assert np.linalg.norm(d[:2] - clutter.object_pos[:2]) > 0.06
 
     wide = XarmLiftEnv(render_depth=False, cube_xy_range=0.10)
     spawn = []
     for s in range(12):
         wide.reset(seed=s)
-        spawn.append(wide.cube_pos[:2])
+        spawn.append(wide.object_pos[:2])
     wide.close()
     assert np.ptp(np.array(spawn), axis=0).max() > 0.1  # beyond the default +-5 cm square
 

@@ -18,7 +18,7 @@ from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES
 from lerobot_p3po.errors import P3POError
 from lerobot_p3po.sims.record import _frame, dataset_features, open_sim
 
-NAMES = ["cube_top_center", "cube_top_corner_pp", "cube_top_corner_mm", "left_fingertip"]
+NAMES = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip"]
 STEPS = 40
 
 
@@ -93,7 +93,7 @@ def test_new_columns_stats_and_info(work, propagated):
     feats = info["features"]
     k = len(NAMES)
     assert feats[prop.KEYPOINTS]["shape"] == [3 * k] and feats[prop.KEYPOINTS]["names"][:3] == [
-        "cube_top_center.x", "cube_top_center.y", "cube_top_center.z"]
+        "object_top_center.x", "object_top_center.y", "object_top_center.z"]
     assert feats[prop.KEYPOINTS_2D]["shape"] == [2 * k] and feats[prop.KEYPOINTS_VISIBLE]["shape"] == [k]
     kinfo = feats[prop.KEYPOINTS]["info"]
     ann = Annotation.from_dict(kinfo["p3po_annotation"])

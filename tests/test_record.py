@@ -46,7 +46,7 @@ def test_recorded_dataset_reloads_offline_with_documented_features(recorded):
     assert item["observation.image"].shape == (3, 224, 224)
     depth_m = item["observation.depth"].numpy() / 1000.0  # LeRobot decodes depth maps in mm
     assert 0.5 < np.median(depth_m) < 4.0
-    assert item["task"] == "Lift the cube."
+    assert item["task"] == "Lift the object."
     meta = json.loads((recorded / "meta/p3po_record.json").read_text())
     assert meta["episode_seeds"] == [0, 1] and meta["env"]["type"] == "xarm"
     # The last frame of each recorded episode is the expert's final lift.

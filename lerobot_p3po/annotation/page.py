@@ -13,7 +13,7 @@ object_ids out and the pipeline groups points by proximity.
 Without a person:
     --points='[[x, y], ...]' [--labels='["handle", "lid"]']   the given pixels
         [--object_ids='[0, 0, 1]']                            and which object each lies on
-    --from_landmarks=cube_top_center,left_fingertip           (sim) the ground-truth projections of
+    --from_landmarks=object_top_center,left_fingertip         (sim) the ground-truth projections of
                                                               the frame's observation.landmarks_px
 
 Points are in the frame's own pixels, OpenCV convention: pixel centres at integer coordinates.

@@ -18,9 +18,9 @@ from lerobot_p3po.keypoint_source import OBS_EXTRINSICS, numpy_of
 
 def _sim_landmarks():
     """Each sim's ordered landmark names (its env's landmark vector), imported when asked for."""
-    from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES
+    from lerobot_p3po.sims.xarm.place import PLACE_LANDMARK_NAMES
 
-    yield LANDMARK_NAMES
+    yield PLACE_LANDMARK_NAMES  # the lift's landmarks, then the place task's target
     from lerobot_p3po.sims.metaworld.config import require_metaworld
 
     require_metaworld()

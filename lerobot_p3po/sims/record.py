@@ -76,13 +76,17 @@ def open_sim(env_cfg: EnvConfig) -> Sim:
 
     if isinstance(env_cfg, XarmEnv):
         env_cfg.use_gl_backend()  # before MuJoCo is imported
-        from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, LANDMARK_OBJECTS, XarmLiftEnv
+        env_cfg.check_task()
+        from lerobot_p3po.sims.xarm.env import XarmLiftEnv
         from lerobot_p3po.sims.xarm.expert import run_expert_episode
+        from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
 
-        env = XarmLiftEnv(**env_cfg.env_kwargs())
-        return Sim(env, run_expert_episode, LANDMARK_NAMES, env.render_depth, "xarm7", env_cfg.episode_length,
+        env = (XarmPlaceEnv if env_cfg.task == "XarmPlace-v0" else XarmLiftEnv)(**env_cfg.env_kwargs())
+        yaw = ("wrist_yaw",) if env.control_yaw else ()
+        return Sim(env, run_expert_episode, env.landmark_names, env.render_depth, "xarm7", env_cfg.episode_length,
                    # the table at ~1 m, the floor up to the far clip; log quantisation keeps ~1 mm at the table
-                   float(env.depth_far), ("eef.x", "eef.y", "eef.z", "gripper"), landmark_objects=LANDMARK_OBJECTS)
+                   float(env.depth_far), ("eef.x", "eef.y", "eef.z", "gripper", *yaw),
+                   ("dx", "dy", "dz", "gripper", *(("dyaw",) if yaw else ())), landmark_objects=env.landmark_objects)
     if isinstance(env_cfg, MetaworldEnv | MetaworldRGBDEnv):
         require_metaworld()
         from lerobot_p3po.sims.metaworld.env import DEPTH_FAR_M, LANDMARK_NAMES, LANDMARK_OBJECTS, MetaworldSim
@@ -120,7 +124,7 @@ def dataset_features(sim: Sim, use_videos: bool) -> dict:
         image["info"] = cam
     feats = {
         "observation.image": image,
-        "observation.state": {"dtype": "float32", "shape": (4,), "names": list(sim.state_names)},
+        "observation.state": {"dtype": "float32", "shape": (len(sim.state_names),), "names": list(sim.state_names)},
         "action": {"dtype": "float32", "shape": (len(sim.action_names),), "names": list(sim.action_names)},
         LANDMARKS_PX: {
             "dtype": "float32", "shape": (2 * len(names),), "names": [f"{n}.{c}" for n in names for c in ("u", "v")],

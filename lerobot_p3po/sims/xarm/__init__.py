@@ -7,6 +7,8 @@ from lerobot_p3po.sims.xarm.config import GYM_NAMESPACE, XarmEnv
 
 if f"{GYM_NAMESPACE}/XarmLift-v0" not in registry:
     register(id=f"{GYM_NAMESPACE}/XarmLift-v0", entry_point="lerobot_p3po.sims.xarm.env:XarmLiftEnv")
+if f"{GYM_NAMESPACE}/XarmPlace-v0" not in registry:
+    register(id=f"{GYM_NAMESPACE}/XarmPlace-v0", entry_point="lerobot_p3po.sims.xarm.place:XarmPlaceEnv")
 
 
 def __getattr__(name: str):  # the env module imports MuJoCo: only when asked for

@@ -1,12 +1,13 @@
 """XarmLift: gym-xarm's lift task as a Gymnasium env on current MuJoCo, with depth, camera
-calibration, object variants, distractors and ground-truth landmarks.
+calibration, object shapes (objects.py), yaw, distractors and ground-truth landmarks.
 
-Task: lift the cube. Success (`info["is_success"]`, which also terminates the episode): the
-cube's bottom face is at least `lift_height` (default 5 cm) above the table top.
+Task: lift the object. Success (`info["is_success"]`, which also terminates the episode): the
+object's bottom is at least `lift_height` (default 5 cm) above the table top.
 
 Observations (dict):
   pixels             (H, W, 3) uint8   RGB from `camera0`
   agent_pos          (4,) float32      gripper centre xyz in the world frame (m) + finger joint (rad)
+                     (5,) with control_yaw: + the wrist's yaw (rad, 0 = fingers closing along y)
   depth              (H, W, 1) float32 metric z-depth (m) from `camera0`, clipped at `depth_far`
                                        (only when render_depth=True)
   camera_intrinsics  (9,) float32      K, row-major, OpenCV pixel convention
@@ -17,10 +18,13 @@ Observations (dict):
                                        axes), visible or not: the keypoint oracle's input
 
 Actions: Box(-1, 1, (4,)): xyz moves of the gripper (1/20 of the action is added to the mocap
-target each step, as in gym-xarm) and the gripper command (+1 closes, -1 opens).
+target each step, as in gym-xarm) and the gripper command (+1 closes, -1 opens). With
+control_yaw, (5,): a fifth entry turns the wrist about the vertical, YAW_STEP_RAD per step at 1.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import gymnasium as gym
 import mujoco
@@ -28,6 +32,7 @@ import numpy as np
 
 from lerobot_p3po import geometry
 from lerobot_p3po.errors import P3POError
+from lerobot_p3po.sims.xarm.objects import ObjectShape, grasp_yaw, make_shape, parse_objects, yaw_quat
 from lerobot_p3po.sims.xarm.scene import (
     CUBE_DEFAULT_XY,
     GRIPPER_DEFAULT_POS,
@@ -37,22 +42,22 @@ from lerobot_p3po.sims.xarm.scene import (
     build_model,
 )
 
-# The fixed, ordered list of ground-truth landmarks. Cube corners are named by the signs of
-# their (x, y) in the cube's own frame. A fingertip is a point ON its finger's surface near the tip
-# (the scene's own `ee` sites lie inside the finger meshes, so the depth test would call them
-# hidden by their own finger on most frames): see _finger_surface_points.
+# The fixed, ordered list of ground-truth landmarks. The object's (objects.py: the same names on
+# every shape) are named by the signs of their (x, y) in the object's own frame. A fingertip is a
+# point ON its finger's surface near the tip (the scene's own `ee` sites lie inside the finger
+# meshes, so the depth test would call them hidden by their own finger on most frames): see
+# _finger_surface_points.
 LANDMARK_NAMES = (
-    "cube_top_center",
-    "cube_top_corner_pp",
-    "cube_top_corner_pm",
-    "cube_top_corner_mm",
-    "cube_top_corner_mp",
+    "object_top_center",
+    "object_top_corner_pp",
+    "object_top_corner_pm",
+    "object_top_corner_mm",
+    "object_top_corner_mp",
     "left_fingertip",
     "right_fingertip",
     "gripper_center",
 )
-LANDMARK_OBJECTS = ("cube",) * 5 + ("gripper",) * 3  # the object each landmark lies on
-_CORNER_SIGNS = {"pp": (1, 1), "pm": (1, -1), "mm": (-1, -1), "mp": (-1, 1)}
+LANDMARK_OBJECTS = ("object",) * 5 + ("gripper",) * 3  # the object each landmark lies on
 # A landmark is visible when no surface lies more than this in front of it, in a 3x3 pixel
 # neighbourhood of its projection. 1 cm: a landmark on a face of the cube is within ~4 mm (one
 # pixel footprint at ~1 m, times the slope of the face) of the rendered surface, while every
@@ -60,11 +65,17 @@ _CORNER_SIGNS = {"pp": (1, 1), "pm": (1, -1), "mm": (-1, -1), "mp": (-1, 1)}
 VISIBILITY_TOLERANCE_M = 0.01
 FINGERTIP_RADIUS_M = 0.015  # a fingertip landmark lies on the finger's surface within this of its tip
 GRIPPER_OPEN, GRIPPER_CLOSE = -1.0, 1.0
+YAW_STEP_RAD = 0.5  # the mocap leads the wrist by this at a yaw action of 1; the weld follows ~1/10 of
+# the lead per step (as it does the xyz moves): ~3 degrees a step, 90 degrees in ~1.5 s
 _SETTLE_SUBSTEPS = 200  # arm and cube come to rest on reset (0.4 s of sim)
 
 
 class XarmLiftEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
+    landmark_names = LANDMARK_NAMES
+    landmark_objects = LANDMARK_OBJECTS
+    task = "XarmLift-v0"
+    task_description = "Lift the object."
 
     def __init__(
         self,
@@ -73,6 +84,12 @@ class XarmLiftEnv(gym.Env):
         render_depth: bool = True,
         cube_rgba: tuple[float, ...] | list[float] | None = None,
         cube_half_size: float | None = None,
+        object: str | list[str] = "cube",
+        box_half_sizes: list[float] | None = None,
+        cylinder_radius: float | None = None,
+        cylinder_half_height: float | None = None,
+        object_yaw_range: float = 0.0,
+        control_yaw: bool = False,
         cube_xy_range: float = 0.05,
         gripper_xyz_range: float = 0.05,
         num_distractors: int = 0,
@@ -80,23 +97,27 @@ class XarmLiftEnv(gym.Env):
         lift_height: float = 0.05,
         depth_far: float = 4.0,
         render_mode: str = "rgb_array",
+        scene: dict | None = None,
     ):
         # Unset variants keep SceneOptions' defaults (the scene's own cube).
         variants = {"image_height": observation_height, "image_width": observation_width,
-                    "num_distractors": num_distractors}
+                    "num_distractors": num_distractors, **(scene or {})}
         if cube_rgba is not None:
             variants["cube_rgba"] = tuple(float(c) for c in cube_rgba)
-        if cube_half_size is not None:
-            variants["cube_half_size"] = float(cube_half_size)
         if distractor_rgba:
             variants["distractor_rgba"] = tuple(tuple(float(x) for x in c) for c in distractor_rgba)
-        opts = SceneOptions(**variants)
+        half = 0.035 if cube_half_size is None else float(cube_half_size)
+        self.shapes = tuple(make_shape(n, half, box_half_sizes, cylinder_radius, cylinder_half_height)
+                            for n in parse_objects(object))
         if not 0.0 <= cube_xy_range <= 0.15:
             raise SceneError(f"cube_xy_range={cube_xy_range} m leaves the table's reach: use 0-0.15")
-        self.opts = opts
-        self.model = build_model(opts)
-        self.data = mujoco.MjData(self.model)
-        mujoco.mj_forward(self.model, self.data)  # camera pose etc. are valid before the first reset
+        if not 0.0 <= object_yaw_range <= 180.0:
+            raise SceneError(f"object_yaw_range={object_yaw_range} degrees: use 0-180")
+        # One compiled scene per shape (each holds exactly one object), built when first drawn.
+        self._base_opts = SceneOptions(**variants, shape=self.shapes[0])
+        self._scenes: dict[str, tuple] = {}
+        self.object_yaw_range = float(object_yaw_range)
+        self.control_yaw = bool(control_yaw)
         self.render_mode = render_mode
         self.render_depth = render_depth
         self.cube_xy_range = float(cube_xy_range)
@@ -105,31 +126,18 @@ class XarmLiftEnv(gym.Env):
         self.depth_far = float(depth_far)
         self.height, self.width = observation_height, observation_width
         self._renderer: mujoco.Renderer | None = None
+        self.gripper_rotation = np.array([0.0, 1.0, 0.0, 0.0])  # fingers down (wrist yaw 0)
+        self._rest_rotation = np.diag([1.0, -1.0, -1.0])  # that quaternion as a matrix
+        self._use_scene(self.shapes[0])
+        self.intrinsics = geometry.intrinsics_from_fovy(
+            float(self.model.cam_fovy[self._cam]), self.height, self.width)
 
-        m = self.model
-        self._cam = m.camera("camera0").id
-        self._cube_joint = m.joint("object_joint0")
-        self._cube_geom = m.geom("object0").id
-        self._grasp_site = m.site("grasp").id
-        self._tip_bodies, self._tip_local = self._finger_surface_points()
-        self._mocap_body = m.body("robot0:mocap2").id
-        self._mocap = m.body_mocapid[self._mocap_body]
-        self._welded_body = m.body("link7").id
-        self._finger_joint = m.joint("right_outer_knuckle_joint")
-        self._distractor_joints = [m.joint(f"distractor{i}_joint") for i in range(opts.num_distractors)]
-        self.intrinsics = geometry.intrinsics_from_fovy(float(m.cam_fovy[self._cam]), self.height, self.width)
-        self.gripper_rotation = np.array([0.0, 1.0, 0.0, 0.0])
-        # The mocap weld must hold link7 exactly at the mocap pose (zero relative pose), as
-        # gym-xarm's mocap.reset does; the compiled default keeps the MJCF's initial offset.
-        for i in np.flatnonzero(m.eq_type == mujoco.mjtEq.mjEQ_WELD):
-            m.eq_data[i, 3:6] = 0.0
-            m.eq_data[i, 6:10] = [1.0, 0.0, 0.0, 0.0]
-
-        h, w, n_lm = self.height, self.width, len(LANDMARK_NAMES)
+        h, w, n_lm = self.height, self.width, len(self.landmark_names)
+        n_act = 5 if self.control_yaw else 4
         box = gym.spaces.Box
         spaces = {
             "pixels": box(0, 255, (h, w, 3), np.uint8),
-            "agent_pos": box(-10.0, 10.0, (4,), np.float32),
+            "agent_pos": box(-10.0, 10.0, (n_act,), np.float32),
             "camera_intrinsics": box(-1e6, 1e6, (9,), np.float32),
             "camera_extrinsics": box(-1e6, 1e6, (16,), np.float32),
             "landmarks_px": box(-1e6, 1e6, (2 * n_lm,), np.float32),
@@ -139,19 +147,61 @@ class XarmLiftEnv(gym.Env):
         if render_depth:
             spaces["depth"] = box(0.0, self.depth_far, (h, w, 1), np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
-        self.action_space = box(-1.0, 1.0, (4,), np.float32)
-        self.task_description = "Lift the cube."
-        self.task = "XarmLift-v0"
-        self._init_cube_z = TABLE_TOP_Z + opts.cube_half_size
+        self.action_space = box(-1.0, 1.0, (n_act,), np.float32)
+
+    def _use_scene(self, shape: ObjectShape) -> None:
+        """Switches to the compiled scene holding `shape` (compiled, and its ids read, once)."""
+        opts = dataclasses.replace(self._base_opts, shape=shape)
+        if shape.name not in self._scenes:
+            model = build_model(opts)
+            # The mocap weld must hold link7 exactly at the mocap pose (zero relative pose), as
+            # gym-xarm's mocap.reset does; the compiled default keeps the MJCF's initial offset.
+            for i in np.flatnonzero(model.eq_type == mujoco.mjtEq.mjEQ_WELD):
+                model.eq_data[i, 3:6] = 0.0
+                model.eq_data[i, 6:10] = [1.0, 0.0, 0.0, 0.0]
+            data = mujoco.MjData(model)
+            mujoco.mj_forward(model, data)  # camera pose etc. are valid before the first reset
+            self._scenes[shape.name] = (model, data, None)
+        if hasattr(self, "shape"):  # keep the current scene's renderer with it
+            self._scenes[self.shape.name] = (self.model, self.data, self._renderer)
+        self.model, self.data, self._renderer = self._scenes[shape.name]
+        self.shape, self.opts = shape, opts
+        m = self.model
+        self._cam = m.camera("camera0").id
+        self._object_joint = m.joint("object_joint0")
+        self._object_body = m.body("object").id
+        self._grasp_site = m.site("grasp").id
+        self._mocap_body = m.body("robot0:mocap2").id
+        self._mocap = m.body_mocapid[self._mocap_body]
+        self._welded_body = m.body("link7").id
+        self._finger_joint = m.joint("right_outer_knuckle_joint")
+        self._distractor_joints = [m.joint(f"distractor{i}_joint") for i in range(self.opts.num_distractors)]
+        self._tip_bodies, self._tip_local = self._finger_surface_points()
 
     # ---- state ---------------------------------------------------------------------------------
     @property
-    def cube_pos(self) -> np.ndarray:
-        return self.data.geom_xpos[self._cube_geom].copy()
+    def object_pos(self) -> np.ndarray:
+        return self.data.xpos[self._object_body].copy()
 
     @property
-    def cube_rot(self) -> np.ndarray:
-        return self.data.geom_xmat[self._cube_geom].reshape(3, 3).copy()
+    def object_rot(self) -> np.ndarray:
+        return self.data.xmat[self._object_body].reshape(3, 3).copy()
+
+    @property
+    def object_yaw(self) -> float:
+        r = self.object_rot
+        return float(np.arctan2(r[1, 0], r[0, 0]))
+
+    @property
+    def wrist_yaw(self) -> float:
+        """The wrist's turn about the vertical from the fingers-down rest pose (rad)."""
+        r = self.data.xmat[self._welded_body].reshape(3, 3) @ self._rest_rotation.T
+        return float(np.arctan2(r[1, 0], r[0, 0]))
+
+    @property
+    def grasp_yaw(self) -> float:
+        """The wrist yaw that puts the fingers across the object's grasp axis, closest to 0."""
+        return grasp_yaw(self.object_yaw, self.shape.symmetry_deg)
 
     @property
     def eef(self) -> np.ndarray:
@@ -171,17 +221,13 @@ class XarmLiftEnv(gym.Env):
         return t
 
     def is_success(self) -> bool:
-        bottom = self.cube_pos[2] - self.opts.cube_half_size
+        bottom = self.object_pos[2] - self.shape.half_height
         return bool(bottom - TABLE_TOP_Z >= self.lift_height)
 
     # ---- landmarks -----------------------------------------------------------------------------
     def landmarks_world(self) -> np.ndarray:
-        """(L, 3) world coordinates of LANDMARK_NAMES."""
-        c, r, h = self.cube_pos, self.cube_rot, self.opts.cube_half_size
-        pts = [c + r @ np.array([0.0, 0.0, h])]
-        for name in LANDMARK_NAMES[1:5]:
-            sx, sy = _CORNER_SIGNS[name.rsplit("_", 1)[1]]
-            pts.append(c + r @ np.array([sx * h, sy * h, h]))
+        """(L, 3) world coordinates of `landmark_names`."""
+        pts = list(self.object_pos + self.shape.top_points @ self.object_rot.T)
         for body, local in zip(self._tip_bodies, self._tip_local, strict=True):
             pts.append(self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ local)
         pts.append(self.eef)
@@ -190,8 +236,8 @@ class XarmLiftEnv(gym.Env):
     def _finger_surface_points(self) -> tuple[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
         """For each finger (left, right): the vertex of its mesh that faces the camera best among
         those within FINGERTIP_RADIUS_M of the tip site, in the finger body's frame (it moves with
-        the finger as the gripper closes). Chosen once, at the rest pose: the gripper keeps its
-        orientation during the task, so the vertex stays on the camera's side."""
+        the finger as the gripper closes). Chosen once, at the rest pose (wrist yaw 0): without
+        control_yaw the gripper keeps that orientation, so the vertex stays on the camera's side."""
         m, d = self.model, self.data
         cam = d.cam_xpos[self._cam]
         bodies, local = [], []
@@ -244,7 +290,8 @@ class XarmLiftEnv(gym.Env):
         px = geometry.project(cam_pts, self.intrinsics)
         obs = {
             "pixels": rgb,
-            "agent_pos": np.append(self.eef, self.gripper_angle).astype(np.float32),
+            "agent_pos": np.array([*self.eef, self.gripper_angle, *([self.wrist_yaw] if self.control_yaw else [])],
+                                  np.float32),
             "camera_intrinsics": self.intrinsics.astype(np.float32).ravel(),
             "camera_extrinsics": self.world_from_camera.astype(np.float32).ravel(),
             "landmarks_px": px.astype(np.float32).ravel(),
@@ -256,15 +303,19 @@ class XarmLiftEnv(gym.Env):
         return obs
 
     # ---- gym API -------------------------------------------------------------------------------
-    def _set_free_joint(self, joint, pos) -> None:
+    def _set_free_joint(self, joint, pos, yaw: float = 0.0) -> None:
         adr = joint.qposadr[0]
         self.data.qpos[adr : adr + 3] = pos
-        self.data.qpos[adr + 3 : adr + 7] = [1.0, 0.0, 0.0, 0.0]
+        self.data.qpos[adr + 3 : adr + 7] = yaw_quat(yaw)
 
-    def _sample_distractors(self, cube_xy: np.ndarray) -> list[np.ndarray]:
-        """Distractors go on the table near the cube (within the gripper's reach), apart from the
-        cube and from each other, and not between the camera and the cube."""
-        hc, hd = self.opts.cube_half_size, self.opts.distractor_half_size
+    def _place_target(self, object_xy: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        """Places what else the task has on the table; returns the (xy, radius) distractors avoid."""
+        return []
+
+    def _sample_distractors(self, cube_xy: np.ndarray, avoid=()) -> list[np.ndarray]:
+        """Distractors go on the table near the object (within the gripper's reach), apart from the
+        object, from each other and from `avoid`, and not between the camera and the object."""
+        hc, hd = self.shape.footprint_radius / np.sqrt(2.0), self.opts.distractor_half_size
         placed: list[np.ndarray] = []
         for i in range(len(self._distractor_joints)):
             for _ in range(2000):
@@ -272,6 +323,8 @@ class XarmLiftEnv(gym.Env):
                 if np.linalg.norm(xy - cube_xy) < (hc + hd) * 1.5 + 0.02:
                     continue
                 if any(np.linalg.norm(xy - p) < 2 * hd * 1.5 + 0.02 for p in placed):
+                    continue
+                if any(np.linalg.norm(xy - p) < r + hd * 1.5 + 0.02 for p, r in avoid):
                     continue
                 # The camera looks from +y: keep the cube unoccluded by anything in front of it.
                 if xy[1] > cube_xy[1] and abs(xy[0] - cube_xy[0]) < hc + hd + 0.03:
@@ -287,14 +340,18 @@ class XarmLiftEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        rng = self.np_random
+        # Draws happen only for the variants asked for: a plain cube keeps its seeds' scenes.
+        self._use_scene(self.shapes[rng.integers(len(self.shapes))] if len(self.shapes) > 1 else self.shapes[0])
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        rng = self.np_random
         cube_xy = CUBE_DEFAULT_XY + rng.uniform(-self.cube_xy_range, self.cube_xy_range, size=2)
-        self._set_free_joint(self._cube_joint, [*cube_xy, self._init_cube_z])
-        for joint, xy in zip(self._distractor_joints, self._sample_distractors(cube_xy), strict=True):
+        avoid = self._place_target(cube_xy)
+        for joint, xy in zip(self._distractor_joints, self._sample_distractors(cube_xy, avoid), strict=True):
             self._set_free_joint(joint, [*xy, TABLE_TOP_Z + self.opts.distractor_half_size])
         gripper = GRIPPER_DEFAULT_POS + rng.uniform(-self.gripper_xyz_range, self.gripper_xyz_range, size=3)
+        yaw = np.deg2rad(rng.uniform(-self.object_yaw_range, self.object_yaw_range)) if self.object_yaw_range else 0.0
+        self._set_free_joint(self._object_joint, [*cube_xy, TABLE_TOP_Z + self.shape.half_height], yaw)
         # The weld pulls link7 onto the mocap body (gym-xarm's start pose is link7's).
         d.mocap_pos[self._mocap] = gripper
         d.mocap_quat[self._mocap] = self.gripper_rotation
@@ -304,11 +361,20 @@ class XarmLiftEnv(gym.Env):
         return self._get_obs(), {"is_success": False}
 
     def step(self, action):
-        action = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)
+        action = np.asarray(action, dtype=np.float64).ravel()
+        n = self.action_space.shape[0]
+        if action.size != n:
+            raise P3POError(
+                f"the env takes {n}-D actions ({'with' if n == 5 else 'without'} --env.control_yaw) but got "
+                f"{action.size}-D ones: evaluate a policy trained with the same --env.control_yaw"
+            )
+        action = np.clip(action, -1.0, 1.0)
         m, d = self.model, self.data
-        # As gym-xarm: the mocap restarts from where the arm is, plus 1/20 of the action.
+        # As gym-xarm: the mocap restarts from where the arm is, plus 1/20 of the action; the wrist
+        # likewise turns from its current yaw.
         d.mocap_pos[self._mocap] = d.xpos[self._welded_body] + action[:3] / 20.0
-        d.mocap_quat[self._mocap] = self.gripper_rotation
+        yaw = self.wrist_yaw + YAW_STEP_RAD * action[4] if n == 5 else 0.0
+        d.mocap_quat[self._mocap] = _quat_mul(yaw_quat(yaw), self.gripper_rotation)
         d.ctrl[:] = action[3]
         mujoco.mj_step(m, d, nstep=2)
         obs = self._get_obs()
@@ -316,6 +382,16 @@ class XarmLiftEnv(gym.Env):
         return obs, float(success), success, False, {"is_success": success}
 
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._scenes[self.shape.name] = (self.model, self.data, self._renderer)
+        for name, (model, data, renderer) in self._scenes.items():
+            if renderer is not None:
+                renderer.close()
+            self._scenes[name] = (model, data, None)
+        self._renderer = None
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])

@@ -13,13 +13,15 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from lerobot_p3po.errors import P3POError
+from lerobot_p3po.sims.xarm.objects import ObjectShape, SceneError, make_shape
 
 TABLE_TOP_Z = 0.3425 + 0.2  # table0 body z + its half height (lift.xml)
 CUBE_DEFAULT_XY = np.array([1.505, 0.2])  # gym-xarm's spawn centre: centre_of_table - (0.15, 0.10)
 GRIPPER_DEFAULT_POS = np.array([1.280, 0.295, 0.735])
 DEFAULT_CUBE_RGBA = (0.373, 0.678, 0.627, 1.0)  # block_mat in shared.xml
 DEFAULT_CUBE_HALF_SIZE = 0.035
+DEFAULT_TARGET_RGBA = (0.8, 0.45, 0.2, 1.0)  # a terracotta coaster
+TARGET_HALF_THICKNESS = 0.004
 # Colours for distractors when none are given: far in hue from the default cube and from each other.
 DEFAULT_DISTRACTOR_RGBA = [
     (0.85, 0.25, 0.2, 1.0),
@@ -29,10 +31,6 @@ DEFAULT_DISTRACTOR_RGBA = [
     (0.95, 0.55, 0.15, 1.0),
     (0.55, 0.35, 0.2, 1.0),
 ]
-
-
-class SceneError(P3POError):
-    """A scene option that cannot be built; the message says what to change."""
 
 
 def assets_dir() -> Path:
@@ -49,21 +47,26 @@ def assets_dir() -> Path:
 
 @dataclass(frozen=True)
 class SceneOptions:
-    cube_rgba: tuple[float, float, float, float] = DEFAULT_CUBE_RGBA
-    cube_half_size: float = DEFAULT_CUBE_HALF_SIZE
+    cube_rgba: tuple[float, float, float, float] = DEFAULT_CUBE_RGBA  # the object's colour, any shape
+    shape: ObjectShape = make_shape("cube", DEFAULT_CUBE_HALF_SIZE)
     num_distractors: int = 0
     distractor_rgba: tuple[tuple[float, float, float, float], ...] | None = None
     distractor_half_size: float = 0.025
+    target_radius: float | None = None  # the place task's target: a flat disc (coaster) on the table
+    target_rgba: tuple[float, float, float, float] = DEFAULT_TARGET_RGBA
     image_height: int = 224
     image_width: int = 224
 
     def validate(self) -> None:
         if len(self.cube_rgba) != 4 or not all(0.0 <= c <= 1.0 for c in self.cube_rgba):
             raise SceneError(f"cube_rgba must be 4 numbers in [0, 1], got {list(self.cube_rgba)}")
-        if not 0.015 <= self.cube_half_size <= 0.045:
-            raise SceneError(
-                f"cube_half_size={self.cube_half_size} m is impossible for the gripper: use 0.015-0.045"
-            )
+        self.shape.validate()
+        if self.target_radius is not None:
+            if not self.shape.footprint_radius <= self.target_radius <= 0.12:
+                raise SceneError(f"target_radius={self.target_radius} m: use {self.shape.footprint_radius:.3f}-0.12 "
+                                 "(the object must fit on it, the gripper reach round it)")
+            if len(self.target_rgba) != 4 or not all(0.0 <= c <= 1.0 for c in self.target_rgba):
+                raise SceneError(f"target_rgba must be 4 numbers in [0, 1], got {list(self.target_rgba)}")
         if self.num_distractors < 0:
             raise SceneError(f"num_distractors must be >= 0, got {self.num_distractors}")
         if self.distractor_rgba is not None:
@@ -90,13 +93,35 @@ class SceneOptions:
         return [tuple(c) for c in src[: self.num_distractors]]
 
 
+def _set_object_geom(spec: mujoco.MjSpec, shape: ObjectShape) -> None:
+    """The scene's cube geom `object0` becomes `shape`, with the cube's physics kept."""
+    geom = spec.geom("object0")
+    geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{shape.geom.upper()}")
+    geom.quat = list(shape.quat)
+    if shape.geom == "mesh":
+        mesh = spec.add_mesh()
+        mesh.name = f"{shape.name}_mesh"
+        mesh.uservert = shape.vertices.ravel().tolist()
+        geom.meshname = mesh.name
+    else:
+        geom.size = list(shape.size) + [0.0] * (3 - len(shape.size))
+    spec.site("object_site").size = [shape.half_length, shape.grasp_half_width, shape.half_height]
+
+
 def build_model(opts: SceneOptions) -> mujoco.MjModel:
     opts.validate()
     spec = mujoco.MjSpec.from_file(str(assets_dir() / "lift.xml"))
     spec.material("block_mat").rgba = list(opts.cube_rgba)  # the geom's own rgba is ignored
-    cube = spec.geom("object0")
-    cube.size = [opts.cube_half_size] * 3
-    spec.site("object_site").size = [opts.cube_half_size] * 3
+    _set_object_geom(spec, opts.shape)
+    if opts.target_radius is not None:  # static: reset moves it through model.body_pos
+        mat = spec.add_material()
+        mat.name, mat.rgba = "target_mat", list(opts.target_rgba)
+        body = spec.worldbody.add_body()
+        body.name, body.pos = "target", [1.5, 0.0, TABLE_TOP_Z + TARGET_HALF_THICKNESS]
+        geom = body.add_geom()
+        geom.name, geom.type = "target_geom", mujoco.mjtGeom.mjGEOM_CYLINDER
+        geom.size = [opts.target_radius, TARGET_HALF_THICKNESS, 0.0]
+        geom.material, geom.condim, geom.friction = mat.name, 4, [1, 1, 1]
     for i, rgba in enumerate(opts.distractor_colours()):
         mat = spec.add_material()
         mat.name = f"distractor{i}_mat"
