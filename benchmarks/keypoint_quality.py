@@ -94,19 +94,20 @@ def run_episode(pipe: KeypointPipeline, ep: dict) -> dict:
     correspondence_call = pipe.correspondence
     timing = {"track": 0.0, "corr": 0.0}
 
-    def timed_track(img):
-        t0 = time.perf_counter()
-        r = tracker_call(img)
-        timing["track"] += time.perf_counter() - t0
-        return r
+    class Timed:  # the call timed; every other attribute (the correspondence's scores) the backend's
+        def __init__(self, call, key):
+            self.call, self.key = call, key
 
-    def timed_corr(img):
-        t0 = time.perf_counter()
-        r = correspondence_call(img)
-        timing["corr"] += time.perf_counter() - t0
-        return r
+        def __call__(self, img):
+            t0 = time.perf_counter()
+            r = self.call(img)
+            timing[self.key] += time.perf_counter() - t0
+            return r
 
-    pipe.tracker.track, pipe.correspondence = timed_track, timed_corr
+        def __getattr__(self, name):
+            return getattr(self.call, name)
+
+    pipe.tracker.track, pipe.correspondence = Timed(tracker_call, "track"), Timed(correspondence_call, "corr")
     try:
         for t in range(n):
             t0 = time.perf_counter()

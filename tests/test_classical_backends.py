@@ -104,3 +104,57 @@ def test_options_are_checked_per_stage(reference):
     corr = make_correspondence("classical", reference, {"num_scales": 9})
     assert len(corr.scales) == 9
     assert make_tracker("classical", reference, {"search_px": 4}).options.search_px == 4
+
+
+def turning_bar(angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """96x96 grey with a red bar with a blue end, turned by `angle_deg` (counter-clockwise on screen)
+    about the image centre; returns the image and the 2x3 turn."""
+    import cv2
+
+    obj = np.zeros((96, 96, 3), np.uint8)
+    cv2.rectangle(obj, (30, 40), (66, 56), (200, 60, 40), -1)
+    cv2.rectangle(obj, (30, 40), (40, 56), (40, 60, 200), -1)
+    m = cv2.getRotationMatrix2D((48, 48), angle_deg, 1.0)
+    turned = cv2.warpAffine(obj, m, (96, 96))
+    inside = cv2.warpAffine((obj.sum(-1) > 0).astype(np.uint8) * 255, m, (96, 96)) > 127
+    img = np.full((96, 96, 3), 128, np.uint8)
+    img[inside] = turned[inside]
+    return img, m
+
+
+BAR_ENDS = np.array([[32, 42], [64, 54]], np.float32)  # inside two corners: no direction is flat
+
+
+def test_tracker_follows_a_turning_object_and_holds_a_still_ones_angle():
+    img0, _ = turning_bar(0)
+    ann = Annotation(points=BAR_ENDS.tolist(), labels=["blue_end", "red_end"], image_size=[96, 96], image=img0)
+    tracker = ClassicalTracker(ann)
+    tracker.init(img0, BAR_ENDS)
+    for t in range(1, 21):  # 3 degrees a frame: a wrist turning at full speed
+        img, m = turning_bar(3 * t)
+        points, visible = tracker.track(img)
+    truth = np.c_[BAR_ENDS, np.ones(2)] @ m.T
+    assert np.linalg.norm(points - truth, axis=1).max() < 2.0 and visible.all()
+    # Without the turn search (translation and scale only), the same turn is lost by several pixels.
+    still = ClassicalTracker(ann, ClassicalTracker.Options(angle_step_deg=0.0))
+    still.init(img0, BAR_ENDS)
+    for t in range(1, 21):
+        points, _ = still.track(turning_bar(3 * t)[0])
+    assert np.linalg.norm(points - truth, axis=1).max() > 4.0
+    # An object that does not turn keeps angle 0 (the search does not drift).
+    held = ClassicalTracker(ann)
+    held.init(img0, BAR_ENDS)
+    for _ in range(15):
+        points, _ = held.track(img0)
+    assert held._objects[0].angle == 0.0 and np.abs(points - BAR_ENDS).max() < 0.5
+
+
+def test_correspondence_turn_search_finds_a_turned_object():
+    img0, _ = turning_bar(0)
+    ann = Annotation(points=BAR_ENDS.tolist(), labels=["blue_end", "red_end"], image_size=[96, 96], image=img0)
+    img, m = turning_bar(-70)
+    truth = np.c_[BAR_ENDS, np.ones(2)] @ m.T
+    turned = ClassicalCorrespondence(ann, ClassicalCorrespondence.Options(max_angle_deg=180))(img)
+    assert np.linalg.norm(turned - truth, axis=1).max() < 2.0
+    plain = ClassicalCorrespondence(ann)(img)  # the default: translation and scale only
+    assert np.linalg.norm(plain - truth, axis=1).max() > 8.0

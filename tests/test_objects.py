@@ -76,8 +76,13 @@ def test_yaw_range_turns_the_object_and_its_corners():
             env.reset(seed=seed)
             yaws.append(np.rad2deg(env.object_yaw))
             c, pp = env.landmarks_world()[[0, LANDMARK_NAMES.index("object_top_corner_pp")]]
-            local = env.object_rot.T @ (pp - c)
-            np.testing.assert_allclose(local[:2], env.shape.top_points[1, :2], atol=1e-3)
+            # The corner named pp is the box's corner nearest the +x+y quadrant as one sees it: in
+            # the box's frame turned by 0 or 180 degrees (its symmetry), the one nearest the world's.
+            turn = np.deg2rad(yaws[-1]) - env.grasp_yaw
+            assert min(abs(turn), abs(abs(turn) - np.pi)) < 1e-3
+            c_, s_ = np.cos(env.grasp_yaw), np.sin(env.grasp_yaw)
+            np.testing.assert_allclose(pp[:2] - c[:2], np.array([[c_, -s_], [s_, c_]]) @ env.shape.top_points[1, :2],
+                                       atol=1e-3)
     finally:
         env.close()
     yaws = np.array(yaws)

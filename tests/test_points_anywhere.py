@@ -99,6 +99,6 @@ def test_tracker_with_a_corner_point_and_flat_background():
         assert p[1].tolist() == [50.0, 12.0] and not v[1]
     assert not v[2:].any()  # the exiting square is gone
     # An object whose box has left the image altogether (an empty crop before): held and flagged.
-    tracker._objects[2].origin[:] = (-100.0, -100.0)
+    tracker._objects[2].centre_px[:] = (-100.0, -100.0)
     p, v = tracker.track(frame(30))
     assert not v[2] and np.isfinite(p).all() and p.min() >= 0 and p.max() <= 63

@@ -12,8 +12,10 @@ frame (`Annotation.image` and its points).
               differently coloured look-alikes; flat, hence silent, when the object's colour
               changed);
   search      zero-mean normalised cross-correlation of each channel over the whole image at a
-              range of scales (a smaller/bigger object), best score wins, sub-pixel peak;
-  points      keep their position relative to the object: p' = o' + s (p - o).
+              range of scales (a smaller/bigger object) and in-plane turns (any angle, coarse at
+              half resolution, then refined), best score wins (ties to the smallest turn: a
+              symmetric object), sub-pixel peak;
+  points      keep their position relative to the object: p' = o' + s R (p - o).
 
 The object models (lerobot_p3po.imaging) are shared with the `classical` tracker.
 """
@@ -39,13 +41,37 @@ def _subpixel(r: np.ndarray, y: int, x: int) -> tuple[float, float]:
     return x + dx, y + dy
 
 
-def _masked_ncc(image_ch: np.ndarray, template: np.ndarray, mask: np.ndarray, weights) -> np.ndarray | None:
-    """Weighted sum over channels of masked zero-mean NCC, every placement of the template in a
-    (small) image; numpy over sliding windows, cheaper than OpenCV's masked path for search windows
-    of a few pixels."""
-    from numpy.lib.stride_tricks import sliding_window_view
+def rotation(angle: float) -> np.ndarray:
+    """2x2 rotation by `angle` radians in image coordinates (x right, y down: clockwise on screen)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
 
+
+def warp(template: np.ndarray, valid: np.ndarray, pivot, scale: float, angle: float):
+    """The template scaled by `scale` and turned by `angle` about `pivot` (template pixels), onto a
+    canvas just big enough, the pivot on the canvas pixel `at`. Returns (channels, mask of valid
+    pixels, at)."""
     th, tw = template.shape[:2]
+    a = scale * rotation(angle)
+    corners = np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [-0.5, th - 0.5], [tw - 0.5, th - 0.5]]) - pivot
+    lo, hi = (corners @ a.T).min(0), (corners @ a.T).max(0)
+    at = np.ceil(-lo).astype(int)
+    size = (int(at[0] + np.ceil(hi[0])) + 1, int(at[1] + np.ceil(hi[1])) + 1)
+    m = np.hstack([a, (at - a @ np.asarray(pivot, float))[:, None]])
+    t = cv2.warpAffine(template, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    v = cv2.warpAffine(valid.astype(np.uint8), m, size, flags=cv2.INTER_NEAREST) > 0
+    ys, xs = np.nonzero(v)
+    if len(xs):  # no invalid margin: a template at the image border must fit there
+        t, v = t[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1], v[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
+        at = at - [xs.min(), ys.min()]
+    return (t[..., None] if t.ndim == 2 else t), v, at
+
+
+def ncc_map(image_ch: np.ndarray, template: np.ndarray, mask: np.ndarray, weights) -> np.ndarray | None:
+    """Weighted sum over channels of zero-mean NCC over the template's `mask`, at every placement
+    of the template in the image. Plain correlations only (OpenCV's masked matching is ~100x
+    slower): with t' = (t - mean) * mask, NCC = corr(I, t') / (|t'| sd_mask(I) sqrt(n)). Windows
+    with less than half the template's contrast are discounted (NCC of a flat window is noise)."""
     m = mask.astype(np.float32)
     n = float(m.sum())
     if n < 4:
@@ -55,44 +81,17 @@ def _masked_ncc(image_ch: np.ndarray, template: np.ndarray, mask: np.ndarray, we
         if wgt == 0:
             continue
         t = template[..., c]
-        tm = float((t * m).sum()) / n
-        tz = (t - tm) * m
+        tz = (t - float((t * m).sum()) / n) * m
         tn = float(np.sqrt((tz * tz).sum()))
         t_sd = tn / np.sqrt(n)
         if t_sd < 1e-3:
             continue
-        win = sliding_window_view(image_ch[..., c], (th, tw))  # (Hr, Wr, th, tw)
-        num = np.einsum("ijkl,kl->ij", win, tz, optimize=True)
-        s1 = np.einsum("ijkl,kl->ij", win, m, optimize=True)
-        s2 = np.einsum("ijkl,kl->ij", win * win, m, optimize=True)
-        var = np.maximum(s2 / n - (s1 / n) ** 2, 0.0)
-        sd = np.sqrt(var)
-        r = num / (tn * np.sqrt(n) * np.maximum(sd, 1e-6))
-        r = r * np.clip(sd / (0.5 * t_sd), 0.0, 1.0)
-        total = wgt * r if total is None else total + wgt * r
-    return total
-
-
-def ncc_map(image_ch: np.ndarray, template: np.ndarray, mask: np.ndarray | None, weights) -> np.ndarray:
-    """Weighted sum over channels of zero-mean NCC maps (flat windows score 0)."""
-    if mask is not None:
-        return _masked_ncc(image_ch, template, mask, weights)
-    total = None
-    for c, wgt in enumerate(weights):
-        if wgt == 0:
-            continue
-        t = np.ascontiguousarray(template[..., c])
-        if t.std() < 1e-3:
-            continue
         img = np.ascontiguousarray(image_ch[..., c])
-        r = cv2.matchTemplate(img, t, cv2.TM_CCOEFF_NORMED)
-        r = np.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0)
-        # Windows with (almost) no contrast in this channel carry no evidence: NCC there is noise.
-        th, tw = t.shape
-        mu = cv2.boxFilter(img, -1, (tw, th), anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
-        mu2 = cv2.boxFilter(img * img, -1, (tw, th), anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
-        sd = np.sqrt(np.maximum(mu2 - mu * mu, 0.0))[: r.shape[0], : r.shape[1]]
-        r = r * np.clip(sd / (0.5 * float(t.std())), 0.0, 1.0)
+        num = cv2.matchTemplate(img, tz, cv2.TM_CCORR)
+        mu = cv2.matchTemplate(img, m, cv2.TM_CCORR) / n
+        mu2 = cv2.matchTemplate(img * img, m, cv2.TM_CCORR) / n
+        sd = np.sqrt(np.maximum(mu2 - mu * mu, 0.0))
+        r = num / (tn * np.sqrt(n) * np.maximum(sd, 1e-6)) * np.clip(sd / (0.5 * t_sd), 0.0, 1.0)
         total = wgt * r if total is None else total + wgt * r
     return total
 
@@ -104,31 +103,51 @@ def match_model(
     scales,
     weights,
     use_mask: bool = False,
-) -> tuple[float, float, float, float]:
-    """Best (x0, y0, scale, score) placement of the model's template in `image_ch`: (x0, y0) is
-    where the template's top-left pixel centre lands, at `scale`."""
+    angles=(0.0,),
+    pivot=None,
+    prefer_upright: float = 0.0,
+) -> tuple[float, float, float, float, float]:
+    """Best (x, y, scale, angle, score) placement of the model's template in `image_ch`: (x, y) is
+    where its `pivot` (template pixels; default the template's centre) lands, within `search`
+    (x0, y0, x1, y1) if given; `angles` are the in-plane turns tried. `use_mask`: match the
+    object's silhouette only, else its whole box (silhouette and surroundings). `prefer_upright`
+    (score per radian) breaks the ties of symmetric objects (a cube looks the same turned by 90
+    degrees) towards the smallest turn."""
     h, w = image_ch.shape[:2]
-    sx0, sy0, sx1, sy1 = search if search is not None else (0, 0, w, h)
-    best = (0.0, 0.0, 1.0, -np.inf)
     th, tw = model.template.shape[:2]
+    pivot = np.array([(tw - 1) / 2, (th - 1) / 2]) if pivot is None else np.asarray(pivot, float)
+    valid = model.mask if use_mask else np.ones((th, tw), bool)
+    best = (float(pivot[0] + model.box[0]), float(pivot[1] + model.box[1]), 1.0, 0.0, -np.inf)
+    best_key = -np.inf
     for s in scales:
-        nw, nh = max(3, int(round(tw * s))), max(3, int(round(th * s)))
-        t = cv2.resize(model.template, (nw, nh), interpolation=cv2.INTER_LINEAR)
-        m = cv2.resize(model.mask.astype(np.uint8), (nw, nh), interpolation=cv2.INTER_NEAREST) if use_mask else None
-        if t.ndim == 2:
-            t = t[..., None]
-        x0, y0 = max(sx0, 0), max(sy0, 0)
-        x1, y1 = min(sx1 + nw, w), min(sy1 + nh, h)
-        if x1 - x0 < nw + 2 or y1 - y0 < nh + 2:
-            continue
-        r = ncc_map(image_ch[y0:y1, x0:x1], t, m, weights)
-        if r is None:
-            continue
-        yy, xx = np.unravel_index(int(np.argmax(r)), r.shape)
-        if r[yy, xx] > best[3]:
-            fx, fy = _subpixel(r, yy, xx)
-            best = (x0 + fx, y0 + fy, nw / tw, float(r[yy, xx]))
+        for a in angles:
+            t, v, at = warp(model.template, valid, pivot, s, a)
+            nh, nw = v.shape
+            # Window of top-left corners whose pivot falls in the search box.
+            whole = (at[0], at[1], w - nw + at[0] + 1, h - nh + at[1] + 1)
+            sx0, sy0, sx1, sy1 = search if search is not None else whole
+            x0, y0 = max(int(sx0) - at[0], 0), max(int(sy0) - at[1], 0)
+            x1, y1 = min(int(sx1) - at[0] + nw, w), min(int(sy1) - at[1] + nh, h)
+            if x1 - x0 < nw + 2 or y1 - y0 < nh + 2:
+                continue
+            r = ncc_map(image_ch[y0:y1, x0:x1], t, v, weights)
+            if r is None:
+                continue
+            yy, xx = np.unravel_index(int(np.argmax(r)), r.shape)
+            key = float(r[yy, xx]) - prefer_upright * abs(a)
+            if key > best_key:
+                fx, fy = _subpixel(r, yy, xx)
+                best_key = key
+                best = (x0 + fx + at[0], y0 + fy + at[1], float(s), float(a), float(r[yy, xx]))
     return best
+
+
+def place_points(model: ObjectModel, x: float, y: float, scale: float, angle: float = 0.0, pivot=None) -> np.ndarray:
+    """The model's points when its pivot (default the template's centre) lands at (x, y), scaled
+    and turned."""
+    th, tw = model.template.shape[:2]
+    pivot = np.array([(tw - 1) / 2, (th - 1) / 2]) if pivot is None else np.asarray(pivot, float)
+    return ((model.points_rel - pivot) @ (scale * rotation(angle)).T + [x, y]).astype(np.float32)
 
 
 def refine_points(
@@ -136,14 +155,16 @@ def refine_points(
     image_ch: np.ndarray,
     predicted: np.ndarray,
     scale: float,
+    angle: float,
     weights,
     radius: int | None = None,
     search: int = 4,
     scales=(0.9, 0.95, 1.0, 1.05, 1.1, 1.15),
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-point refinement: a patch of the model's template around each point, searched within
-    `search` px of the object-level prediction (the object's parts may scale differently, e.g. a
-    gripper's tips lie nearer than its wrist). Returns refined points and their NCC scores."""
+    """Per-point refinement: a patch of the model's template around each point (turned as the
+    object), searched within `search` px of the object-level prediction (the object's parts may
+    scale differently, e.g. a gripper's tips lie nearer than its wrist). Returns refined points and
+    their NCC scores."""
     th, tw = model.template.shape[:2]
     if radius is None:
         ext = float(np.ptp(model.points_rel, axis=0).max()) if len(model.points_rel) > 1 else 0.0
@@ -160,25 +181,17 @@ def refine_points(
             model.index[i : i + 1], (0, 0, x1 - x0, y1 - y0), np.array([[pu - x0, pv - y0]], np.float32),
             model.mask[y0:y1, x0:x1], model.hue_ab, model.chroma, model.template[y0:y1, x0:x1],
         )
-        # Where the patch's top-left would land if the point were exactly at its prediction.
-        best = (None, -np.inf)
-        for f in scales:
-            s = scale * f
-            ox = predicted[i, 0] - ((pu - x0) + 0.5) * s + 0.5
-            oy = predicted[i, 1] - ((pv - y0) + 0.5) * s + 0.5
-            box = (int(np.floor(ox)) - search, int(np.floor(oy)) - search,
-                   int(np.floor(ox)) + search + 1, int(np.floor(oy)) + search + 1)
-            x, y, s2, sc = match_model(sub, image_ch, box, [s], weights)
-            if sc > best[1]:
-                best = (place_points(sub, x, y, s2)[0], sc)
-        if best[0] is not None:
-            out[i], scores[i] = best
+        px, py = predicted[i]
+        box = (int(np.floor(px)) - search, int(np.floor(py)) - search,
+               int(np.floor(px)) + search + 1, int(np.floor(py)) + search + 1)
+        x, y, _, _, sc = match_model(sub, image_ch, box, [scale * f for f in scales], weights,
+                                     angles=[angle], pivot=sub.points_rel[0])
+        if np.isfinite(sc):
+            out[i], scores[i] = (x, y), sc
     return out, scores
 
 
-def place_points(model: ObjectModel, x0: float, y0: float, scale: float) -> np.ndarray:
-    """Pixel-centre convention: a template pixel p lands at (p + 0.5) * s - 0.5 from the top-left."""
-    return (model.points_rel + 0.5) * scale - 0.5 + np.array([x0, y0], np.float32)
+COARSE_HALF_MIN_PX = 24  # templates at least this big are searched coarsely at half resolution
 
 
 @dataclass
@@ -196,6 +209,15 @@ class ClassicalCorrespondenceOptions:
     changed and the search falls back to colourfulness alone."""
     refine_max_px: float = 4.0
     """A point's own patch may move it at most this far from the object-level placement."""
+    max_angle_deg: float = 0.0
+    """In-plane turns searched, +- this (180: any; 0: objects only translate and scale). Off by
+    default: on the xArm sim's oblique camera a yawed object is not a turned image (its side faces
+    change), and the search lost more than it gained (benchmarks/RESULTS.md, session 7)."""
+    angle_step_deg: float = 15.0
+    """Spacing of the coarse search's turns (refined to a quarter of it)."""
+    prefer_upright: float = 0.01
+    """Score given up per radian of turn: a symmetric object (a cube turned by 90 degrees looks
+    unturned) is placed with the smallest turn that explains the image."""
 
 
 class ClassicalCorrespondence:
@@ -217,38 +239,59 @@ class ClassicalCorrespondence:
             for idx in group_points(pts, self.image_size, getattr(annotation, "object_ids", None))
         ]
         self.scales = np.geomspace(o.min_scale, o.max_scale, o.num_scales)
+        step = np.deg2rad(o.angle_step_deg) if o.max_angle_deg > 0 else 0.0
+        n = int(np.floor(np.deg2rad(o.max_angle_deg) / step + 1e-6)) if step else 0
+        self.angles = np.unique(np.clip(np.arange(-n, n + 1) * step, -np.pi, np.pi)) if n else np.zeros(1)
+        if o.max_angle_deg >= 180.0:  # -180 and 180 are the same turn
+            self.angles = self.angles[self.angles > -np.pi + 1e-6]
+        self.step = step
         self.last_scores: list[float] = []
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         lab = to_lab(image)
         out = np.zeros((self.num_points, 2), np.float32)
         self.last_scores = []
+        up = self.options.prefer_upright
         for m in self.models:
+            th, tw = m.template.shape[:2]
             if m.flat:
                 # Flat background or table: nothing to match. The points stay where they were
                 # clicked (with a fixed camera, the background is where it was).
-                out[m.index] = place_points(m, m.box[0], m.box[1], 1.0)
+                out[m.index] = place_points(m, m.box[0] + (tw - 1) / 2, m.box[1] + (th - 1) / 2, 1.0)
                 self.last_scores.append(-np.inf)
                 continue
             ch = channels(lab, m.hue_ab, m.chroma)
+            # Coarse: every scale and turn, at half resolution when the template is big enough to
+            # keep its detail there (4x cheaper; the fine search below restores full resolution).
+            k = 2 if min(th, tw) >= COARSE_HALF_MIN_PX else 1
+            small = cv2.resize(ch, (ch.shape[1] // k, ch.shape[0] // k), interpolation=cv2.INTER_AREA)
+            if small.ndim == 2:
+                small = small[..., None]
+            half = [v / k for v in self.scales]
             if m.hue_ab is not None:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
-                x, y, s, sc = match_model(m, ch, None, self.scales, (0.0, 0.0, 1.0))
+                x, y, s, a, sc = match_model(m, small, None, half, (0.0, 0.0, 1.0), angles=self.angles,
+                                             prefer_upright=up)
                 if sc < self.options.hue_min_score:
-                    x, y, s, sc = match_model(m, ch, None, self.scales, (0.0, 1.0, 0.0))
+                    x, y, s, a, sc = match_model(m, small, None, half, (0.0, 1.0, 0.0), angles=self.angles,
+                                                 prefer_upright=up)
                 weights = (1.0, 1.0, 1.0)  # lightness, chroma, hue
             else:
                 weights = (1.0, 0.0)
-                x, y, s, sc = match_model(m, ch, None, self.scales, weights)
-            if not np.isfinite(sc):  # the template fits the image at no scale: start from the click
-                x, y, s = m.box[0], m.box[1], 1.0
+                x, y, s, a, sc = match_model(m, small, None, half, weights, angles=self.angles, prefer_upright=up)
+            if np.isfinite(sc):  # back to full-resolution pixels (pixel centres: k x + (k - 1) / 2)
+                x, y, s = k * x + (k - 1) / 2, k * y + (k - 1) / 2, k * s
+            else:  # the template fits the image at no scale: start from the click
+                x, y, s, a = m.box[0] + (tw - 1) / 2, m.box[1] + (th - 1) / 2, 1.0, 0.0
             fine = [s * f for f in np.geomspace(0.96, 1.04, 5)]
+            turns = [a + f * self.step / 4 for f in (-2, -1, 0, 1, 2)] if self.step else [a]
             box = (int(x) - 4, int(y) - 4, int(x) + 5, int(y) + 5)
-            x2, y2, s2, score = match_model(m, ch, box, fine, weights, use_mask=True)
+            x2, y2, s2, a2, score = match_model(m, ch, box, fine, weights, use_mask=True, angles=turns,
+                                                prefer_upright=up)
             if np.isfinite(score):
-                x, y, s = x2, y2, s2
-            pred = place_points(m, x, y, s)
-            ref, rs = refine_points(m, ch, pred, s, weights)
+                x, y, s, a = x2, y2, s2, a2
+            pred = place_points(m, x, y, s, a)
+            ref, rs = refine_points(m, ch, pred, s, a, weights)
             ok = np.isfinite(rs) & (np.linalg.norm(ref - pred, axis=1) <= self.options.refine_max_px)
             pred[ok] = ref[ok]
             self.last_scores.append(score)

@@ -8,8 +8,9 @@ this tracker follows OBJECTS, not pixels:
           each object's appearance is re-learned from the episode's first frame: its silhouette,
           lightness, chroma and hue there (a new cube colour or size is learned, not assumed);
   track   per frame, each object's template, sampled sparsely on its silhouette, is searched in a
-          small window around its last placement and scale (objects move ~1 px per frame in this
-          scene; the window bounds how far a point can ever jump in one frame). The score is NCC
+          small window around its last placement, scale and in-plane angle (objects move ~1 px per
+          frame in this scene and a turning wrist a few degrees; the window bounds how far a point
+          can ever jump in one frame). The score is NCC
           (edges, shading) plus the share of template samples still seen (a robust Welsch term: a
           sample covered by an occluder of any colour counts ~0 instead of dragging the match);
           the current scale wins unless another clearly beats it. Each point is then
@@ -86,15 +87,23 @@ def _parabola(a: float, b: float, c: float) -> float:
     return 0.0 if abs(den) < 1e-9 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
 
 
-def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sigma: float | None = None):
+def rotation(angle: float) -> np.ndarray:
+    """2x2 rotation by `angle` radians in image coordinates (x right, y down: clockwise on screen)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]], np.float32)
+
+
+def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sigma: float | None = None,
+            turn: np.ndarray | None = None):
     """Best placement (origin + integer offset, refined to sub-pixel) of a sparse template around
-    `origin` at `scale`. Returns (origin', score)."""
+    `origin` at `scale`, its sample offsets turned by the 2x2 `turn`. Returns (origin', score)."""
     w, tz, tsd = prep
     d = np.arange(-radius, radius + 1, dtype=np.float32)
     dx, dy = np.meshgrid(d, d)
     dx, dy = dx.ravel(), dy.ravel()
-    x = origin[0] + dx[:, None] + scale * tmpl.q[None, :, 0]
-    y = origin[1] + dy[:, None] + scale * tmpl.q[None, :, 1]
+    q = tmpl.q if turn is None else tmpl.q @ turn.T
+    x = origin[0] + dx[:, None] + scale * q[None, :, 0]
+    y = origin[1] + dy[:, None] + scale * q[None, :, 1]
     smp = _sample(ch, x, y)
     r = _ncc(smp, w, tz, tsd, ch_weights)
     if sigma is not None:  # NCC (edges, shading) plus the share of the template still seen
@@ -124,7 +133,9 @@ class _Object:
         vv, uu = np.nonzero(sil)
         step = max(1, int(np.ceil(np.sqrt(len(uu) / max_samples))))
         keep = ((uu % step) == 0) & ((vv % step) == 0)
-        q = np.stack([uu[keep], vv[keep]], 1).astype(np.float32)
+        # Sample offsets from the template's centre, about which the object turns.
+        self.centre = np.array([(x1 - x0 - 1) / 2, (y1 - y0 - 1) / 2], np.float32)
+        q = np.stack([uu[keep], vv[keep]], 1).astype(np.float32) - self.centre
         self.tmpl = _Sparse(q, m.template[vv[keep], uu[keep]], np.ones(len(q), np.float32))
         self.prep = self.tmpl.prepared(self.ch_weights)
         # Point patches: every ROI pixel within point_radius of the point (context included).
@@ -136,10 +147,13 @@ class _Object:
             qq = np.stack([uu[sel] - pu, vv[sel] - pv], 1).astype(np.float32)
             t = _Sparse(qq, m.template[vv[sel], uu[sel]], np.ones(len(qq), np.float32))
             self.patches.append((t, t.prepared(self.ch_weights)))
-        self.origin = np.array([x0, y0], np.float32)
-        self.scale = 1.0
+        # Placement: the template's centre lands at `centre_px`, scaled by `scale`, turned by `angle`.
+        self.centre_px = np.array([x0, y0], np.float32) + self.centre
+        self.scale, self.angle = 1.0, 0.0
         self.init_score = None
 
+    def point(self, j: int) -> np.ndarray:
+        return self.centre_px + self.scale * rotation(self.angle) @ (self.points_rel[j] - self.centre)
 
 @dataclass
 class ClassicalTrackerOptions:
@@ -153,6 +167,10 @@ class ClassicalTrackerOptions:
     """Frames between two looks at other scales."""
     scale_margin: float = 0.005
     """Another scale must beat the current one by this score (no scale drift under occlusion)."""
+    angle_step_deg: float = 4.0
+    """In-plane turn tried per frame either way (a turning wrist: up to ~3 degrees a frame at 15 fps)."""
+    angle_margin: float = 0.06
+    """Another angle must beat the current one by this score (no drift of the angle under occlusion)."""
     refine_px: int = 3
     """Point refinement window, +- px around the object-level prediction."""
     point_radius: int = 6
@@ -215,11 +233,12 @@ class ClassicalTracker:
         h, w = image.shape[:2]
         opt = self.options
         m = opt.search_px + opt.refine_px + opt.point_radius + 3
-        sw, sh = o.size[0] * o.scale, o.size[1] * o.scale
-        if o.origin[0] + sw <= 0 or o.origin[1] + sh <= 0 or o.origin[0] >= w or o.origin[1] >= h:
+        r = 0.5 * o.scale * float(np.hypot(*o.size))  # the box's reach at any angle
+        cx, cy = o.centre_px
+        if cx + r <= 0 or cy + r <= 0 or cx - r >= w or cy - r >= h:
             return None
-        x0, y0 = max(int(o.origin[0]) - m, 0), max(int(o.origin[1]) - m, 0)
-        x1, y1 = min(int(o.origin[0] + sw) + m + 1, w), min(int(o.origin[1] + sh) + m + 1, h)
+        x0, y0 = max(int(cx - r) - m, 0), max(int(cy - r) - m, 0)
+        x1, y1 = min(int(cx + r) + m + 1, w), min(int(cy + r) + m + 1, h)
         lab = to_lab(image[y0:y1, x0:x1])
         return channels(lab, o.hue_ab, o.chroma), np.array([x0, y0], np.float32)
 
@@ -235,31 +254,36 @@ class ClassicalTracker:
                 self.visible[o.index] = False
                 continue
             ch, off = crop
-            origin = o.origin - off
-            best = (origin, -np.inf, o.scale)
-            # The current scale first: another scale must beat it clearly (no drift under occlusion).
-            scales = [o.scale]
-            if self._frame % max(1, opt.scale_every) == 0:  # size changes slowly: look every few frames
-                scales += [o.scale * (1 - opt.scale_step), o.scale * (1 + opt.scale_step)]
-            for s in scales:
-                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig)
+            origin = o.centre_px - off
+            best = (origin, -np.inf, o.scale, o.angle)
+            # The current scale and angle first: another must beat them clearly (no drift under
+            # occlusion). Size changes slowly (a look every few frames); a wrist turns fast.
+            looks = [(o.scale, o.angle, 0.0)]
+            if self._frame % max(1, opt.scale_every) == 0:
+                looks += [(o.scale * (1 + d * opt.scale_step), o.angle, opt.scale_margin) for d in (-1, 1)]
+            step = np.deg2rad(opt.angle_step_deg)
+            looks += [(o.scale, o.angle + d * step, opt.angle_margin) for d in ((-1, 1) if step else ())]
+            for s, a, margin in looks:
+                turn = rotation(a)
+                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
                 if border:  # moved further than the window: look once more around the new spot
-                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig)
-                if sc > best[1] + (0.0 if s == o.scale else opt.scale_margin):
-                    best = (org, sc, s)
-            org, sc, s = best
+                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
+                if sc > best[1] + margin:
+                    best = (org, sc, s, a)
+            org, sc, s, a = best
             if o.init_score is None:
                 o.init_score = max(sc, 1e-3)
             if sc < opt.lost_score * o.init_score:
                 # The object is gone (fully occluded or out of view): hold it, flag its points.
                 self.visible[o.index] = False
                 continue
-            o.origin, o.scale = org + off, s
+            o.centre_px, o.scale, o.angle = org + off, s, a
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
+            turn = rotation(a)
             for j, (patch, prep) in enumerate(o.patches):
-                pred = org + s * o.points_rel[j]
-                p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, opt.refine_px)
+                pred = o.point(j) - off
+                p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, opt.refine_px, turn=turn)
                 q = p if psc >= opt.refine_score * norm else pred
                 self.points[o.index[j]] = q + off
                 self.patch_score[o.index[j]] = psc

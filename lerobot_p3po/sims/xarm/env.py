@@ -129,6 +129,7 @@ class XarmLiftEnv(gym.Env):
         self.gripper_rotation = np.array([0.0, 1.0, 0.0, 0.0])  # fingers down (wrist yaw 0)
         self._rest_rotation = np.diag([1.0, -1.0, -1.0])  # that quaternion as a matrix
         self._use_scene(self.shapes[0])
+        self._symmetry_turn = 0.0
         self.intrinsics = geometry.intrinsics_from_fovy(
             float(self.model.cam_fovy[self._cam]), self.height, self.width)
 
@@ -226,8 +227,12 @@ class XarmLiftEnv(gym.Env):
 
     # ---- landmarks -----------------------------------------------------------------------------
     def landmarks_world(self) -> np.ndarray:
-        """(L, 3) world coordinates of `landmark_names`."""
-        pts = list(self.object_pos + self.shape.top_points @ self.object_rot.T)
+        """(L, 3) world coordinates of `landmark_names`. The object's are named in its frame turned
+        by the multiple of its symmetry that brings it nearest the world's axes at reset (a cube
+        turned by 80 degrees looks turned by -10: its `pp` corner is the one a person sees in +x+y,
+        as correspondence can only see it); kept for the episode, so names never jump."""
+        frame = self.object_rot @ _rot_z(-self._symmetry_turn)
+        pts = list(self.object_pos + self.shape.top_points @ frame.T)
         for body, local in zip(self._tip_bodies, self._tip_local, strict=True):
             pts.append(self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ local)
         pts.append(self.eef)
@@ -352,6 +357,7 @@ class XarmLiftEnv(gym.Env):
         gripper = GRIPPER_DEFAULT_POS + rng.uniform(-self.gripper_xyz_range, self.gripper_xyz_range, size=3)
         yaw = np.deg2rad(rng.uniform(-self.object_yaw_range, self.object_yaw_range)) if self.object_yaw_range else 0.0
         self._set_free_joint(self._object_joint, [*cube_xy, TABLE_TOP_Z + self.shape.half_height], yaw)
+        self._symmetry_turn = yaw - grasp_yaw(yaw, self.shape.symmetry_deg)
         # The weld pulls link7 onto the mocap body (gym-xarm's start pose is link7's).
         d.mocap_pos[self._mocap] = gripper
         d.mocap_quat[self._mocap] = self.gripper_rotation
@@ -388,6 +394,11 @@ class XarmLiftEnv(gym.Env):
                 renderer.close()
             self._scenes[name] = (model, data, None)
         self._renderer = None
+
+
+def _rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,0 +1,120 @@
+"""Keypoint quality on the paper's generalisation axes in the xArm sim (issue 13): turned objects
+and new shapes, scored against the sim's landmarks, for annotations made on several episodes.
+
+    MUJOCO_GL=egl python benchmarks/keypoint_shapes.py [--episodes 6 --annotations 5] \
+        [--cache outputs/bench/shape_rollouts] [--json outputs/bench/keypoint_shapes.json] \
+        [--tracker_angle_step 3 --corr_max_angle 0]
+
+The benchmark's 5 points (keypoint_quality.NAMES) are annotated from the ground truth of the first
+frame of each of `--annotations` training-domain episodes (a [cube,box] drawn per episode, yaw
+within +-45 degrees, seeds 94000...): every annotation is propagated by the KeypointPipeline onto
+every condition's episodes, and each condition reports its WORST annotation (the issue's target
+holds for an annotation made on any episode, not a chosen one) and the median over annotations.
+Rollouts are rendered once into --cache and reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).parent))
+
+from keypoint_quality import NAMES, SEL, fmt, run_episode, summarise  # noqa: E402
+
+from lerobot_p3po.annotation import Annotation  # noqa: E402
+from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings  # noqa: E402
+from lerobot_p3po.sims.xarm.env import XarmLiftEnv  # noqa: E402
+from lerobot_p3po.sims.xarm.expert import run_expert_episode  # noqa: E402
+
+YAW = {"control_yaw": True}
+TRAINING = {"object": "[cube,box]", "object_yaw_range": 45, **YAW}
+CONDITIONS = {  # name: (env kwargs, first seed)
+    "rotated_90": ({"object": "[cube,box]", "object_yaw_range": 90, **YAW}, 95000),
+    "cylinder": ({"object": "cylinder", "object_yaw_range": 90, **YAW}, 95100),
+    "prism": ({"object": "prism", "object_yaw_range": 90, **YAW}, 95200),
+    "capsule": ({"object": "capsule", "object_yaw_range": 90, **YAW}, 95300),
+    "cylinder_yellow_2_distractors": ({"object": "cylinder", "object_yaw_range": 45, "num_distractors": 2,
+                                       "cube_rgba": [0.9, 0.8, 0.15, 1.0], **YAW}, 95400),
+}
+ANNOTATION_SEED0 = 94000
+
+
+def rollout(name: str, kwargs: dict, seed: int, cache: Path, max_steps: int = 300) -> dict[str, np.ndarray]:
+    path = cache / f"{name}_{seed}.npz"
+    if path.is_file():
+        return dict(np.load(path))
+    env = XarmLiftEnv(**kwargs)
+    fr: dict[str, list] = {"rgb": [], "depth": [], "lm": [], "lm3d": [], "vis": [], "act": []}
+
+    def keep(obs, act):
+        fr["rgb"].append(obs["pixels"])
+        fr["depth"].append(obs["depth"][..., 0].astype(np.float16))
+        fr["lm"].append(obs["landmarks_px"].reshape(-1, 2))
+        fr["lm3d"].append(obs["landmarks_3d"].reshape(-1, 3))
+        fr["vis"].append(obs["landmarks_visible"] > 0.5)
+        fr["act"].append(act)
+
+    try:
+        ok, _ = run_expert_episode(env, seed, max_steps, keep)
+        k, t = env.intrinsics, env.world_from_camera
+    finally:
+        env.close()
+    out = {key: np.stack(v) for key, v in fr.items()} | {"K": k, "T": t, "success": np.array(ok)}
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **out)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=6, help="episodes per condition")
+    ap.add_argument("--annotations", type=int, default=5, help="annotations, each on another episode's first frame")
+    ap.add_argument("--conditions", default=",".join(CONDITIONS))
+    ap.add_argument("--tracker_angle_step", type=float, default=None, help="tracker option (default: the tracker's)")
+    ap.add_argument("--corr_max_angle", type=float, default=None, help="correspondence option (default: its own)")
+    ap.add_argument("--cache", default="outputs/bench/shape_rollouts")
+    ap.add_argument("--json", default="outputs/bench/keypoint_shapes.json")
+    a = ap.parse_args(argv)
+    cache = Path(a.cache)
+    options = {}
+    if a.tracker_angle_step is not None:
+        options["tracker"] = {"angle_step_deg": a.tracker_angle_step}
+    if a.corr_max_angle is not None:
+        options["correspondence"] = {"max_angle_deg": a.corr_max_angle}
+    pipes = []
+    for i in range(a.annotations):
+        ref = rollout("training", TRAINING, ANNOTATION_SEED0 + i, cache)
+        ann = Annotation(points=ref["lm"][0][SEL].tolist(), labels=list(NAMES), image_size=list(ref["rgb"].shape[1:3]),
+                         landmarks=list(NAMES), image=ref["rgb"][0], object_ids=[0, 0, 0, 1, 1])
+        pipes.append(KeypointPipeline(ann, PipelineSettings(options=options)))
+    report = {"command": " ".join(["keypoint_shapes.py", *(argv if argv is not None else sys.argv[1:])]),
+              "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "conditions": {}}
+    for name in a.conditions.split(","):
+        kwargs, seed0 = CONDITIONS[name]
+        eps = [rollout(name, kwargs, seed0 + i, cache) for i in range(a.episodes)]
+        per_ann = [summarise([run_episode(p, ep) for ep in eps]) for p in pipes]
+        worst = min(range(len(per_ann)), key=lambda i: per_ann[i]["overall"]["delta_avg"])
+        report["conditions"][name] = {"worst_annotation": worst, "per_annotation": per_ann}
+        print(f"{name} ({a.episodes} episodes, worst of {len(pipes)} annotations: #{worst}): "
+              f"{fmt(per_ann[worst]['overall'])}")
+        print(f"  first frame: {fmt(per_ann[worst]['first_frame'])}")
+        for p, m in per_ann[worst]["points"].items():
+            print(f"  point {p}: {fmt(m)}")
+        keys = ("median_px", "within5", "delta_avg", "oa")
+        med = {k: float(np.median([r["overall"][k] for r in per_ann])) for k in keys}
+        print("  median over annotations: " + " ".join(f"{k}={v:.3f}" for k, v in med.items()), flush=True)
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(report, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
