@@ -158,3 +158,21 @@ def test_correspondence_turn_search_finds_a_turned_object():
     assert np.linalg.norm(turned - truth, axis=1).max() < 2.0
     plain = ClassicalCorrespondence(ann)(img)  # the default: translation and scale only
     assert np.linalg.norm(plain - truth, axis=1).max() > 8.0
+
+
+def test_a_recoloured_object_is_found_near_where_it_was_not_on_a_far_lookalike():
+    """The annotated object comes back in another colour beside a look-alike of a third colour:
+    colourfulness cannot tell them apart, nearness to the annotated spot does."""
+    def squares(spots):
+        img = np.full((96, 96, 3), 128, np.uint8)
+        for (x, y), rgb in spots:
+            img[y : y + 16, x : x + 16] = rgb
+            img[y : y + 4, x : x + 4] = 255  # a white corner: the squares have a shape inside
+        return img
+
+    ref = squares([((20, 24), (60, 170, 160))])  # teal
+    pts = np.array([[22, 26], [33, 37]], np.float32)
+    ann = Annotation(points=pts.tolist(), labels=["corner", "inner"], image_size=[96, 96], image=ref)
+    new = squares([((66, 66), (200, 40, 40)), ((26, 28), (230, 200, 40))])  # a far red one, a near yellow one
+    found = ClassicalCorrespondence(ann)(new)
+    assert np.abs(found - (pts + [6, 4])).max() < 1.5, found

@@ -106,13 +106,15 @@ def match_model(
     angles=(0.0,),
     pivot=None,
     prefer_upright: float = 0.0,
+    prior: tuple[float, float, float, float] | None = None,
 ) -> tuple[float, float, float, float, float]:
     """Best (x, y, scale, angle, score) placement of the model's template in `image_ch`: (x, y) is
     where its `pivot` (template pixels; default the template's centre) lands, within `search`
     (x0, y0, x1, y1) if given; `angles` are the in-plane turns tried. `use_mask`: match the
     object's silhouette only, else its whole box (silhouette and surroundings). `prefer_upright`
     (score per radian) breaks the ties of symmetric objects (a cube looks the same turned by 90
-    degrees) towards the smallest turn."""
+    degrees) towards the smallest turn. `prior` = (x, y, sigma, weight): placements of the pivot
+    far from (x, y) lose up to `weight` of score, by a Gaussian of `sigma` px."""
     h, w = image_ch.shape[:2]
     th, tw = model.template.shape[:2]
     pivot = np.array([(tw - 1) / 2, (th - 1) / 2]) if pivot is None else np.asarray(pivot, float)
@@ -133,8 +135,14 @@ def match_model(
             r = ncc_map(image_ch[y0:y1, x0:x1], t, v, weights)
             if r is None:
                 continue
-            yy, xx = np.unravel_index(int(np.argmax(r)), r.shape)
-            key = float(r[yy, xx]) - prefer_upright * abs(a)
+            ranked = r
+            if prior is not None:
+                px, py, sigma, weight = prior
+                gy, gx = np.mgrid[0 : r.shape[0], 0 : r.shape[1]]
+                d2 = (gx + x0 + at[0] - px) ** 2 + (gy + y0 + at[1] - py) ** 2
+                ranked = r - weight * (1.0 - np.exp(-0.5 * d2 / sigma**2))
+            yy, xx = np.unravel_index(int(np.argmax(ranked)), r.shape)
+            key = float(ranked[yy, xx]) - prefer_upright * abs(a)
             if key > best_key:
                 fx, fy = _subpixel(r, yy, xx)
                 best_key = key
@@ -207,6 +215,14 @@ class ClassicalCorrespondenceOptions:
     hue_min_score: float = 0.6
     """Coarse search by the reference hue is trusted above this NCC; below it the object's colour
     changed and the search falls back to colourfulness alone."""
+    prior_sigma: float = 0.05
+    """When the colour changed, every coloured object matches colourfulness alike (a yellow cube
+    among red and blue ones, where a teal one was annotated): the one nearer to where the object
+    was on the reference frame is preferred, by a Gaussian of this share of the image diagonal
+    (16 px at 224)..."""
+    prior_weight: float = 0.5
+    """... costing at most this score (colourfulness NCC is 0-1) far away; 0: no prior. Tuned on
+    the xArm sim's seeds 93000-93005 (RESULTS.md, session 7: held-out seeds reported there)."""
     refine_max_px: float = 4.0
     """A point's own patch may move it at most this far from the object-level placement."""
     max_angle_deg: float = 0.0
@@ -261,9 +277,9 @@ class ClassicalCorrespondence:
                 self.last_scores.append(-np.inf)
                 continue
             ch = channels(lab, m.hue_ab, m.chroma)
-            # Coarse: every scale and turn, at half resolution when the template is big enough to
-            # keep its detail there (4x cheaper; the fine search below restores full resolution).
-            k = 2 if min(th, tw) >= COARSE_HALF_MIN_PX else 1
+            # Coarse: every scale and turn; with turns, at half resolution when the template is big
+            # enough to keep its detail there (4x cheaper; the fine search restores full resolution).
+            k = 2 if len(self.angles) > 1 and min(th, tw) >= COARSE_HALF_MIN_PX else 1
             small = cv2.resize(ch, (ch.shape[1] // k, ch.shape[0] // k), interpolation=cv2.INTER_AREA)
             if small.ndim == 2:
                 small = small[..., None]
@@ -273,8 +289,12 @@ class ClassicalCorrespondence:
                 x, y, s, a, sc = match_model(m, small, None, half, (0.0, 0.0, 1.0), angles=self.angles,
                                              prefer_upright=up)
                 if sc < self.options.hue_min_score:
+                    o = self.options
+                    diag = float(np.hypot(*small.shape[:2]))
+                    prior = ((m.box[0] + (tw - 1) / 2 - (k - 1) / 2) / k, (m.box[1] + (th - 1) / 2 - (k - 1) / 2) / k,
+                             o.prior_sigma * diag, o.prior_weight) if o.prior_weight > 0 else None
                     x, y, s, a, sc = match_model(m, small, None, half, (0.0, 1.0, 0.0), angles=self.angles,
-                                                 prefer_upright=up)
+                                                 prefer_upright=up, prior=prior)
                 weights = (1.0, 1.0, 1.0)  # lightness, chroma, hue
             else:
                 weights = (1.0, 0.0)
