@@ -80,13 +80,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--conditions", default=",".join(CONDITIONS))
     ap.add_argument("--tracker_angle_step", type=float, default=None, help="tracker option (default: the tracker's)")
     ap.add_argument("--corr_max_angle", type=float, default=None, help="correspondence option (default: its own)")
+    ap.add_argument("--tracker_options", default="{}", help="more tracker options, JSON")
     ap.add_argument("--cache", default="outputs/bench/shape_rollouts")
     ap.add_argument("--json", default="outputs/bench/keypoint_shapes.json")
     a = ap.parse_args(argv)
     cache = Path(a.cache)
     options = {}
+    options["tracker"] = json.loads(a.tracker_options)
     if a.tracker_angle_step is not None:
-        options["tracker"] = {"angle_step_deg": a.tracker_angle_step}
+        options["tracker"]["angle_step_deg"] = a.tracker_angle_step
     if a.corr_max_angle is not None:
         options["correspondence"] = {"max_angle_deg": a.corr_max_angle}
     pipes = []

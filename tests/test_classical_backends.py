@@ -125,24 +125,24 @@ def turning_bar(angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
 BAR_ENDS = np.array([[32, 42], [64, 54]], np.float32)  # inside two corners: no direction is flat
 
 
-def test_tracker_follows_a_turning_object_and_holds_a_still_ones_angle():
+def test_tracker_turn_search_follows_a_turning_object_and_holds_a_still_ones_angle():
     img0, _ = turning_bar(0)
     ann = Annotation(points=BAR_ENDS.tolist(), labels=["blue_end", "red_end"], image_size=[96, 96], image=img0)
-    tracker = ClassicalTracker(ann)
+    tracker = ClassicalTracker(ann, ClassicalTracker.Options(angle_step_deg=4.0))
     tracker.init(img0, BAR_ENDS)
     for t in range(1, 21):  # 3 degrees a frame: a wrist turning at full speed
         img, m = turning_bar(3 * t)
         points, visible = tracker.track(img)
     truth = np.c_[BAR_ENDS, np.ones(2)] @ m.T
     assert np.linalg.norm(points - truth, axis=1).max() < 2.0 and visible.all()
-    # Without the turn search (translation and scale only), the same turn is lost by several pixels.
-    still = ClassicalTracker(ann, ClassicalTracker.Options(angle_step_deg=0.0))
+    # Without the turn search (the default: translation and scale), the same turn is lost by pixels.
+    still = ClassicalTracker(ann)
     still.init(img0, BAR_ENDS)
     for t in range(1, 21):
         points, _ = still.track(turning_bar(3 * t)[0])
     assert np.linalg.norm(points - truth, axis=1).max() > 4.0
     # An object that does not turn keeps angle 0 (the search does not drift).
-    held = ClassicalTracker(ann)
+    held = ClassicalTracker(ann, ClassicalTracker.Options(angle_step_deg=4.0))
     held.init(img0, BAR_ENDS)
     for _ in range(15):
         points, _ = held.track(img0)
