@@ -188,11 +188,6 @@ class ClassicalTrackerOptions:
     """Template samples per object (sparse sampling of its silhouette keeps a frame under ~4 ms)."""
     robust_sigma: float | None = 5.0
     """Welsch scale (Lab units) of the robust term (share of the template still seen); None: NCC only."""
-    adapt_every: int = 0
-    """Every this many frames, an object matched at least `adapt_score` of its first score with all
-    its points visible is re-learned from the current frame (its look changes as it turns in 3D: a
-    wrist turning under an oblique camera); 0: the first frame's look is kept (no drift)."""
-    adapt_score: float = 0.8
 
 
 class ClassicalTracker:
@@ -286,7 +281,6 @@ class ClassicalTracker:
                 self.visible[o.index] = False
                 continue
             o.centre_px, o.scale, o.angle = org + off, s, a
-            adapt = opt.adapt_every and self._frame % opt.adapt_every == 0 and sc >= opt.adapt_score * o.init_score
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
             turn = rotation(a)
@@ -297,11 +291,6 @@ class ClassicalTracker:
                 self.points[o.index[j]] = q + off
                 self.patch_score[o.index[j]] = psc
                 self.visible[o.index[j]] = psc >= opt.visible_score * norm
-            if adapt and self.visible[o.index].all():
-                fresh = _Object(to_lab(image), self.points, o.index, opt.point_radius, opt.max_samples)
-                if not fresh.flat:
-                    fresh.init_score = o.init_score
-                    self._objects[self._objects.index(o)] = fresh
         # An object may move partly out of view: its points outside the image are not visible and
         # are reported on the image border (the tracking state keeps where they really are).
         h, w = image.shape[:2]
