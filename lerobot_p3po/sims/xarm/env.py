@@ -116,6 +116,7 @@ class XarmLiftEnv(gym.Env):
         # One compiled scene per shape (each holds exactly one object), built when first drawn.
         self._base_opts = SceneOptions(**variants, shape=self.shapes[0])
         self._scenes: dict[str, tuple] = {}
+        self._tips: dict[str, tuple] = {}
         self.object_yaw_range = float(object_yaw_range)
         self.control_yaw = bool(control_yaw)
         self.render_mode = render_mode
@@ -177,7 +178,9 @@ class XarmLiftEnv(gym.Env):
         self._welded_body = m.body("link7").id
         self._finger_joint = m.joint("right_outer_knuckle_joint")
         self._distractor_joints = [m.joint(f"distractor{i}_joint") for i in range(self.opts.num_distractors)]
-        self._tip_bodies, self._tip_local = self._finger_surface_points()
+        if shape.name not in self._tips:  # chosen on the scene's rest pose, once: not where it was left
+            self._tips[shape.name] = self._finger_surface_points()
+        self._tip_bodies, self._tip_local = self._tips[shape.name]
 
     # ---- state ---------------------------------------------------------------------------------
     @property
