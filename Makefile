@@ -6,7 +6,7 @@ export HF_HUB_OFFLINE ?= 1
 export TOKENIZERS_PARALLELISM ?= false
 DEMO_DIR ?= outputs/demo
 
-.PHONY: setup demo test lint bench bench-metaworld
+.PHONY: setup demo test lint bench bench-metaworld bench-xarm-axes
 setup:
 	@bash scripts/setup.sh
 
@@ -25,3 +25,6 @@ bench: setup
 
 bench-metaworld: setup
 	bash benchmarks/metaworld.sh
+
+bench-xarm-axes: setup
+	bash benchmarks/xarm_axes.sh

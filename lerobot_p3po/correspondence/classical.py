@@ -280,25 +280,25 @@ class ClassicalCorrespondence:
             # Coarse: every scale and turn; with turns, at half resolution when the template is big
             # enough to keep its detail there (4x cheaper; the fine search restores full resolution).
             k = 2 if len(self.angles) > 1 and min(th, tw) >= COARSE_HALF_MIN_PX else 1
-            small = cv2.resize(ch, (ch.shape[1] // k, ch.shape[0] // k), interpolation=cv2.INTER_AREA)
+            small = ch if k == 1 else cv2.resize(ch, (ch.shape[1] // k, ch.shape[0] // k), interpolation=cv2.INTER_AREA)
             if small.ndim == 2:
                 small = small[..., None]
-            half = [v / k for v in self.scales]
+            coarse = [v / k for v in self.scales]
             if m.hue_ab is not None:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
-                x, y, s, a, sc = match_model(m, small, None, half, (0.0, 0.0, 1.0), angles=self.angles,
+                x, y, s, a, sc = match_model(m, small, None, coarse, (0.0, 0.0, 1.0), angles=self.angles,
                                              prefer_upright=up)
                 if sc < self.options.hue_min_score:
                     o = self.options
                     diag = float(np.hypot(*small.shape[:2]))
                     prior = ((m.box[0] + (tw - 1) / 2 - (k - 1) / 2) / k, (m.box[1] + (th - 1) / 2 - (k - 1) / 2) / k,
                              o.prior_sigma * diag, o.prior_weight) if o.prior_weight > 0 else None
-                    x, y, s, a, sc = match_model(m, small, None, half, (0.0, 1.0, 0.0), angles=self.angles,
+                    x, y, s, a, sc = match_model(m, small, None, coarse, (0.0, 1.0, 0.0), angles=self.angles,
                                                  prefer_upright=up, prior=prior)
                 weights = (1.0, 1.0, 1.0)  # lightness, chroma, hue
             else:
                 weights = (1.0, 0.0)
-                x, y, s, a, sc = match_model(m, small, None, half, weights, angles=self.angles, prefer_upright=up)
+                x, y, s, a, sc = match_model(m, small, None, coarse, weights, angles=self.angles, prefer_upright=up)
             if np.isfinite(sc):  # back to full-resolution pixels (pixel centres: k x + (k - 1) / 2)
                 x, y, s = k * x + (k - 1) / 2, k * y + (k - 1) / 2, k * s
             else:  # the template fits the image at no scale: start from the click

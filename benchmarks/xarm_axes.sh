@@ -1,0 +1,88 @@
+#!/usr/bin/env bash
+# The paper's generalisation axes in the xArm sim (issue 13), resumable: every stage skips what it
+# already produced.   nohup make bench-xarm-axes > benchmarks/out/axes/bench.log 2>&1 &
+# Lift: 30 expert demonstrations on [cube,box] (one drawn per episode) turned within +-45 degrees,
+# with the wrist-yaw action; evaluated in-domain, on each new shape, turned up to +-90, and on a new
+# shape with a new colour and 2 distractors. Place: 30 demonstrations with the cube and the default
+# target; evaluated in-domain, with a new object shape, a new target colour and size, 2 distractors.
+# One annotation per task (the ground truth of episode 0, frame 0); P3-PO (3D, the policy's
+# defaults) and the landmark oracle; 30 lerobot-eval episodes per cell (seeds from 2000).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+PY=.venv/bin/python
+OUT=${BENCH_OUT:-benchmarks/out/axes}
+N_DEMOS=${N_DEMOS:-30}
+N_EVAL=${N_EVAL:-30}
+P3PO_STEPS=${P3PO_STEPS:-5000}
+METHODS=${METHODS:-p3po oracle}
+TASKS=${TASKS:-lift place}
+export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
+mkdir -p "$OUT"
+CK=checkpoints/last/pretrained_model
+
+YELLOW='[0.9,0.8,0.15,1]'
+declare -A TRAIN=(
+  [lift]="--env.object=[cube,box] --env.object_yaw_range=45 --env.control_yaw=true"
+  [place]="--env.task=XarmPlace-v0"
+)
+declare -A POINTS=(
+  [lift]=object_top_center,object_top_corner_pp,object_top_corner_mm,left_fingertip,right_fingertip
+  [place]=object_top_center,object_top_corner_pp,object_top_corner_mm,left_fingertip,right_fingertip,target_center,target_rim_pp
+)
+# condition name -> env flags (added to the task's training flags; later flags win)
+CONDITIONS_lift=(
+  "in_domain|"
+  "cylinder|--env.object=cylinder"
+  "prism|--env.object=prism"
+  "capsule|--env.object=capsule"
+  "yaw_90|--env.object_yaw_range=90"
+  "cylinder_yellow_2_distractors|--env.object=cylinder --env.cube_rgba=$YELLOW --env.num_distractors=2"
+)
+CONDITIONS_place=(
+  "in_domain|"
+  "cylinder|--env.object=cylinder"
+  "target_blue_large|--env.target_rgba=[0.2,0.35,0.85,1] --env.target_radius=0.08"
+  "distractors_2|--env.num_distractors=2"
+)
+
+for task in $TASKS; do
+  d="$OUT/$task"
+  mkdir -p "$d"
+  read -r -a flags <<< "${TRAIN[$task]}"
+  [ -d "$d/demos" ] || { echo "[axes] $task: recording $N_DEMOS demonstrations"; $BIN/lerobot-p3po record --env.type=xarm \
+    "${flags[@]}" --dataset.repo_id="local/axes_$task" --dataset.root="$d/demos" --num_episodes="$N_DEMOS" --seed=0 \
+    > "$d/record.log" 2>&1; }
+  [ -f "$d/annotation.json" ] || $BIN/lerobot-p3po annotate --dataset.repo_id="local/axes_$task" --dataset.root="$d/demos" \
+    --episode=0 --frame=0 --from_landmarks="${POINTS[$task]}" --output="$d/annotation.json" > /dev/null
+  [ -d "$d/kp" ] || { echo "[axes] $task: propagating"; $BIN/lerobot-p3po propagate --dataset.repo_id="local/axes_$task" \
+    --dataset.root="$d/demos" --annotation="$d/annotation.json" --output.repo_id="local/axes_${task}_kp" \
+    --output.root="$d/kp" --output.points_only=true > "$d/propagate.log" 2>&1; }
+  [ -f "$d/score.json" ] || $BIN/lerobot-p3po score-keypoints --dataset.root="$d/kp" --output_json="$d/score.json" \
+    | tee "$d/score.txt"
+  [ -d "$d/oracle_data" ] || $PY benchmarks/make_oracle_dataset.py "$d/kp" "$d/oracle_data"
+  for m in $METHODS; do
+    if [ ! -d "$d/train_$m/$CK" ]; then
+      rm -rf "$d/train_$m"
+      if [ "$m" = oracle ]; then data=(--policy.keypoints_source=landmarks --dataset.repo_id="local/axes_${task}_oracle"
+        --dataset.root="$d/oracle_data"); else data=(--dataset.repo_id="local/axes_${task}_kp" --dataset.root="$d/kp"); fi
+      echo "[axes] $task: training $m ($P3PO_STEPS steps)"
+      $BIN/lerobot-train --policy.type=p3po --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false \
+        --num_workers=0 --batch_size=64 --steps="$P3PO_STEPS" --save_freq="$P3PO_STEPS" --log_freq=500 \
+        --output_dir="$d/train_$m" "${data[@]}" > "$d/train_$m.log" 2>&1
+    fi
+    conds="CONDITIONS_$task[@]"
+    for c in "${!conds}"; do
+      name=${c%%|*}
+      read -r -a extra <<< "${c#*|}"
+      e="$d/eval_${m}_$name"
+      [ -f "$e/eval_info.json" ] && continue
+      rm -rf "$e"
+      echo "[axes] $task: evaluating $m on $name ($N_EVAL episodes)"
+      $BIN/lerobot-eval --policy.path="$d/train_$m/$CK" --env.type=xarm "${flags[@]}" "${extra[@]}" \
+        --eval.n_episodes="$N_EVAL" --eval.batch_size=1 --seed=2000 --policy.device=cpu --output_dir="$e" \
+        > "$e.log" 2>&1
+    done
+  done
+done
+$PY benchmarks/xarm_axes_table.py --out "$OUT"
