@@ -81,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tracker_angle_step", type=float, default=None, help="tracker option (default: the tracker's)")
     ap.add_argument("--corr_max_angle", type=float, default=None, help="correspondence option (default: its own)")
     ap.add_argument("--tracker_options", default="{}", help="more tracker options, JSON")
+    ap.add_argument("--object_ids", default="0,0,0,1,1", help="the annotation's object of each point")
     ap.add_argument("--cache", default="outputs/bench/shape_rollouts")
     ap.add_argument("--json", default="outputs/bench/keypoint_shapes.json")
     a = ap.parse_args(argv)
@@ -95,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     for i in range(a.annotations):
         ref = rollout("training", TRAINING, ANNOTATION_SEED0 + i, cache)
         ann = Annotation(points=ref["lm"][0][SEL].tolist(), labels=list(NAMES), image_size=list(ref["rgb"].shape[1:3]),
-                         landmarks=list(NAMES), image=ref["rgb"][0], object_ids=[0, 0, 0, 1, 1])
+                         landmarks=list(NAMES), image=ref["rgb"][0],
+                         object_ids=[int(i) for i in a.object_ids.split(",")])
         pipes.append(KeypointPipeline(ann, PipelineSettings(options=options)))
     report = {"command": " ".join(["keypoint_shapes.py", *(argv if argv is not None else sys.argv[1:])]),
               "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "conditions": {}}
