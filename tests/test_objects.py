@@ -205,3 +205,23 @@ def test_bad_place_flags_are_one_line(tmp_path, flags, message):
              "--num_episodes=1"])
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr[-2000:]
+
+
+def test_lerobots_env_factory_builds_the_place_task_with_its_flags():
+    """What lerobot-eval builds from --env.type=xarm --env.task=XarmPlace-v0 (LeRobot's own factory)."""
+    from lerobot.envs.factory import make_env
+
+    from lerobot_p3po.sims.xarm import XarmEnv
+    from lerobot_p3po.sims.xarm.place import PLACE_LANDMARK_NAMES
+
+    cfg = XarmEnv(task="XarmPlace-v0", target_radius=0.08, control_yaw=True, render_depth=False)
+    assert cfg.episode_length == 400 and cfg.features["action"].shape == (5,)
+    envs = make_env(cfg, n_envs=1)
+    vec = next(iter(next(iter(envs.values())).values()))
+    try:
+        obs, _ = vec.reset(seed=[3])
+        assert obs["landmarks_px"].shape == (1, 2 * len(PLACE_LANDMARK_NAMES))
+        env = vec.envs[0].unwrapped
+        assert env.task == "XarmPlace-v0" and env.target_radius == 0.08 and env.action_space.shape == (5,)
+    finally:
+        vec.close()
