@@ -8,9 +8,9 @@ this tracker follows OBJECTS, not pixels:
           each object's appearance is re-learned from the episode's first frame: its silhouette,
           lightness, chroma and hue there (a new cube colour or size is learned, not assumed);
   track   per frame, each object's template, sampled sparsely on its silhouette, is searched in a
-          small window around its last placement, scale and in-plane angle (objects move ~1 px per
-          frame in this scene and a turning wrist a few degrees; the window bounds how far a point
-          can ever jump in one frame). The score is NCC
+          small window around its last placement and scale, and with `angle_step_deg` its
+          in-plane angle (objects move ~1 px per frame in this scene; the window bounds how far a
+          point can ever jump in one frame). The score is NCC
           (edges, shading) plus the share of template samples still seen (a robust Welsch term: a
           sample covered by an occluder of any colour counts ~0 instead of dragging the match);
           the current scale wins unless another clearly beats it. Each point is then
@@ -154,6 +154,7 @@ class _Object:
 
     def point(self, j: int) -> np.ndarray:
         return self.centre_px + self.scale * rotation(self.angle) @ (self.points_rel[j] - self.centre)
+
 
 @dataclass
 class ClassicalTrackerOptions:
