@@ -268,7 +268,7 @@ class ClassicalTracker:
             step = np.deg2rad(opt.angle_step_deg)
             looks += [(o.scale, o.angle + d * step, opt.angle_margin) for d in ((-1, 1) if step else ())]
             for s, a, margin in looks:
-                turn = rotation(a)
+                turn = rotation(a) if a else None  # no turn: no matrix product per look
                 org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
                 if border:  # moved further than the window: look once more around the new spot
                     org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
@@ -284,7 +284,7 @@ class ClassicalTracker:
             o.centre_px, o.scale, o.angle = org + off, s, a
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
-            turn = rotation(a)
+            turn = rotation(a) if a else None
             for j, (patch, prep) in enumerate(o.patches):
                 pred = o.point(j) - off
                 p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, opt.refine_px, turn=turn)
