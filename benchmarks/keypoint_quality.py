@@ -56,13 +56,16 @@ VARIANTS = {
 SEED0 = {v: 1000 * (i + 1) for i, v in enumerate(VARIANTS)}
 
 
-def rollout(variant: str, seed: int, cache: Path, max_steps: int = 300) -> dict[str, np.ndarray]:
+def rollout(variant: str, seed: int, cache: Path, max_steps: int = 300, env_kwargs: dict | None = None
+            ) -> dict[str, np.ndarray]:
+    """One expert episode of `variant` (env arguments `env_kwargs`, default VARIANTS[variant]),
+    rendered once into `cache`."""
     path = cache / f"{variant}_{seed}.npz"
     if path.is_file():
         ep = dict(np.load(path))
         if "lm3d" in ep:  # rollouts cached before the 3D ground truth was kept are rendered again
             return ep
-    env = XarmLiftEnv(**VARIANTS[variant])
+    env = XarmLiftEnv(**(VARIANTS[variant] if env_kwargs is None else env_kwargs))
     fr: dict[str, list] = {"rgb": [], "depth": [], "lm": [], "lm3d": [], "vis": [], "act": []}
 
     def keep(obs, act):

@@ -27,12 +27,10 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).parent))
 
-from keypoint_quality import NAMES, SEL, fmt, run_episode, summarise  # noqa: E402
+from keypoint_quality import NAMES, SEL, fmt, rollout, run_episode, summarise  # noqa: E402
 
 from lerobot_p3po.annotation import Annotation  # noqa: E402
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings  # noqa: E402
-from lerobot_p3po.sims.xarm.env import XarmLiftEnv  # noqa: E402
-from lerobot_p3po.sims.xarm.expert import run_expert_episode  # noqa: E402
 
 YAW = {"control_yaw": True}
 TRAINING = {"object": "[cube,box]", "object_yaw_range": 45, **YAW}
@@ -45,32 +43,6 @@ CONDITIONS = {  # name: (env kwargs, first seed)
                                        "cube_rgba": [0.9, 0.8, 0.15, 1.0], **YAW}, 95400),
 }
 ANNOTATION_SEED0 = 94000
-
-
-def rollout(name: str, kwargs: dict, seed: int, cache: Path, max_steps: int = 300) -> dict[str, np.ndarray]:
-    path = cache / f"{name}_{seed}.npz"
-    if path.is_file():
-        return dict(np.load(path))
-    env = XarmLiftEnv(**kwargs)
-    fr: dict[str, list] = {"rgb": [], "depth": [], "lm": [], "lm3d": [], "vis": [], "act": []}
-
-    def keep(obs, act):
-        fr["rgb"].append(obs["pixels"])
-        fr["depth"].append(obs["depth"][..., 0].astype(np.float16))
-        fr["lm"].append(obs["landmarks_px"].reshape(-1, 2))
-        fr["lm3d"].append(obs["landmarks_3d"].reshape(-1, 3))
-        fr["vis"].append(obs["landmarks_visible"] > 0.5)
-        fr["act"].append(act)
-
-    try:
-        ok, _ = run_expert_episode(env, seed, max_steps, keep)
-        k, t = env.intrinsics, env.world_from_camera
-    finally:
-        env.close()
-    out = {key: np.stack(v) for key, v in fr.items()} | {"K": k, "T": t, "success": np.array(ok)}
-    cache.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **out)
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         options["correspondence"] = {"max_angle_deg": a.corr_max_angle}
     pipes = []
     for i in range(a.annotations):
-        ref = rollout("training", TRAINING, ANNOTATION_SEED0 + i, cache)
+        ref = rollout("training", ANNOTATION_SEED0 + i, cache, env_kwargs=TRAINING)
         ann = Annotation(points=ref["lm"][0][SEL].tolist(), labels=list(NAMES), image_size=list(ref["rgb"].shape[1:3]),
                          landmarks=list(NAMES), image=ref["rgb"][0],
                          object_ids=[int(i) for i in a.object_ids.split(",")])
@@ -103,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
               "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "conditions": {}}
     for name in a.conditions.split(","):
         kwargs, seed0 = CONDITIONS[name]
-        eps = [rollout(name, kwargs, seed0 + i, cache) for i in range(a.episodes)]
+        eps = [rollout(name, seed0 + i, cache, env_kwargs=kwargs) for i in range(a.episodes)]
         per_ann = [summarise([run_episode(p, ep) for ep in eps]) for p in pipes]
         worst = min(range(len(per_ann)), key=lambda i: per_ann[i]["overall"]["delta_avg"])
         report["conditions"][name] = {"worst_annotation": worst, "per_annotation": per_ann}

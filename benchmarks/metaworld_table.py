@@ -36,6 +36,40 @@ def cell(d: Path) -> tuple[int, int] | None:
     return sum(wins), len(wins)
 
 
+def plot_success(groups: list[str], methods: dict[str, str], cells: dict, figure: Path,
+                 per_group: float = 1.4, fontsize: int = 8) -> None:
+    """Grouped bars of success (k/n in `cells[(group, method)]`, None: not run) with 95% Wilson
+    intervals as error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(1.6 + per_group * len(groups), 3.2))
+    width = 0.8 / len(methods)
+    for j, m in enumerate(methods):
+        xs, ys, err = [], [], [[], []]
+        for i, g in enumerate(groups):
+            if cells.get((g, m)) is None:
+                continue
+            k, n = cells[(g, m)]
+            lo, hi = wilson(k, n)
+            xs.append(i + (j - (len(methods) - 1) / 2) * width)
+            ys.append(k / n)
+            err[0].append(k / n - lo)
+            err[1].append(hi - k / n)
+        if xs:
+            ax.bar(xs, ys, width, yerr=err, capsize=2, label=methods[m])
+    ax.set_xticks(range(len(groups)), groups, fontsize=fontsize)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success (95% Wilson)")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(figure, dpi=120)
+    print(f"\nwrote {figure}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", type=Path, default=Path("benchmarks/out/mw"))
@@ -68,34 +102,9 @@ def main() -> None:
     done = [(t, m) for t in tasks for m in METHODS if rows[t][m] is not None]
     if not done:
         return
-    import matplotlib
+    plot_success([t.removesuffix("-v3") for t in tasks], METHODS,
+                 {(t.removesuffix("-v3"), m): rows[t][m] for t in tasks for m in METHODS}, args.figure)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(tasks), 3.2))
-    width = 0.8 / len(METHODS)
-    for j, m in enumerate(METHODS):
-        xs, ys, err = [], [], [[], []]
-        for i, t in enumerate(tasks):
-            if rows[t][m] is None:
-                continue
-            k, n = rows[t][m]
-            lo, hi = wilson(k, n)
-            xs.append(i + (j - (len(METHODS) - 1) / 2) * width)
-            ys.append(k / n)
-            err[0].append(k / n - lo)
-            err[1].append(hi - k / n)
-        if xs:
-            ax.bar(xs, ys, width, yerr=err, capsize=2, label=METHODS[m])
-    ax.set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], fontsize=8)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success (95% Wilson)")
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    args.figure.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.figure, dpi=120)
-    print(f"\nwrote {args.figure}")
 
 
 if __name__ == "__main__":
