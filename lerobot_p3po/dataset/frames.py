@@ -1,9 +1,12 @@
 """Decoding the frames of one episode of a LeRobotDataset: the one place P3-PO reads pixels and
 depth from a dataset (annotate, propagate and visualize all come here).
 
-Videos are decoded in one pass per stream with LeRobot's own decoder; native depth maps
-(`is_depth_map`) are dequantised with LeRobot's depth codec to metres; image columns are read as
-stored.
+Colour videos are decoded in one forward pass with PyAV (the frames an episode needs, in order,
+straight to RGB: ~2 ms a frame at 640x480 here, where LeRobot's decoder by timestamps took ~20 ms
+with its stacking and conversions), checked frame by frame against the timestamps LeRobot would
+query, and handed to LeRobot's own decoder whenever they do not line up. Native depth maps
+(`is_depth_map`) are decoded by LeRobot and dequantised with its depth codec to metres; image
+columns are read as stored.
 """
 
 from __future__ import annotations
@@ -37,6 +40,40 @@ def _decode(ds, episode: int, key: str, rows: list[int], is_depth: bool):
                                getattr(ds, "_video_backend", None), return_uint8=not is_depth, is_depth=is_depth)
 
 
+def _decode_forward(path, want: list[float], tolerance_s: float) -> np.ndarray | None:
+    """RGB (T, H, W, 3) uint8 of the frames at increasing timestamps `want` (seconds in the file),
+    decoded from the keyframe before the first; None when a frame is not where it should be."""
+    import av
+
+    if not want or any(b <= a for a, b in zip(want, want[1:], strict=False)):
+        return None
+    out, i = None, 0
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"  # ffmpeg's own frame threads
+        container.seek(max(int((want[0] - tolerance_s) / stream.time_base), 0), stream=stream, backward=True)
+        for f in container.decode(stream):
+            if f.time is None or f.time < want[i] - tolerance_s:
+                continue  # before the episode, or between the frames asked for
+            if abs(f.time - want[i]) >= tolerance_s:
+                return None  # a frame missing (or shifted): LeRobot's decoder decides what to give
+            img = f.to_ndarray(format="rgb24")
+            if out is None:
+                out = np.empty((len(want), *img.shape), np.uint8)
+            out[i] = img
+            i += 1
+            if i == len(want):
+                return out
+    return None
+
+
+def _rgb_video(ds, episode: int, key: str, rows: list[int]) -> np.ndarray:
+    t0 = ds.meta.episodes[episode][f"videos/{key}/from_timestamp"]
+    want = [t0 + t for t in _timestamps(ds, rows)]
+    got = _decode_forward(ds.root / ds.meta.get_video_file_path(episode, key), want, ds.tolerance_s)
+    return got if got is not None else _to_uint8_hwc(_decode(ds, episode, key, rows, False))
+
+
 def _to_uint8_hwc(a) -> np.ndarray:
     a = a.numpy() if isinstance(a, torch.Tensor) else np.asarray(a)
     if a.ndim == 4 and a.shape[1] in (1, 3):
@@ -54,7 +91,7 @@ def episode_frames(ds, episode: int, camera: str, depth_key: str | None = None,
     rows = list(range(lo, hi)) if frames is None else [lo + int(f) for f in frames]
     meta = ds.meta
     if camera in meta.video_keys:
-        rgb = _to_uint8_hwc(_decode(ds, episode, camera, rows, False))
+        rgb = _rgb_video(ds, episode, camera, rows)
     else:
         rgb = _to_uint8_hwc(torch.stack([ds[i][camera] for i in _relative(ds, rows)]))
     if depth_key is None:
