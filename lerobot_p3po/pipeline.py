@@ -4,6 +4,9 @@ Per episode: the first frame goes through semantic correspondence (annotation ->
 every later frame through the point tracker, one frame per step, as at deployment; an object the
 tracker has lost is looked for again by the correspondence (re-detection). Each frame's 2D points
 are lifted to 3D with depth and the camera intrinsics.
+
+Several cameras (MultiCameraPipeline): one KeypointPipeline per camera of the annotation, each on its
+own stream (its frames, depth, intrinsics), and their points put back in annotation order.
 """
 
 from __future__ import annotations
@@ -152,3 +155,45 @@ class KeypointPipeline:
             raise P3POError("frame=world needs camera extrinsics: record them or use frame=camera")
         p3, vis = self.lifter(rgb, pts, vis, depth, intrinsics, world_from_camera if s.frame == "world" else None)
         return KeypointFrame(pts, p3, vis)
+
+
+class MultiCameraPipeline:
+    """One KeypointPipeline per camera of the annotation; frames go in as dicts keyed by camera key.
+
+        pipe = MultiCameraPipeline(annotation, settings)
+        pipe.reset()                                  # a new episode
+        frame = pipe(rgb_by_camera, depth_by_camera, intrinsics_by_camera, extrinsics_by_camera)
+
+    `frame` holds every point in annotation order (a one-camera annotation gives exactly what its
+    KeypointPipeline gives). With frame=camera each camera's 3D points are in its own camera frame;
+    with frame=world all are in the world frame (each camera needs its extrinsics).
+    """
+
+    def __init__(self, annotation: Annotation, settings: PipelineSettings | None = None):
+        self.annotation = annotation.validate()
+        self.cameras = annotation.camera_names
+        self.index = {c: annotation.indices_of(c) for c in self.cameras}
+        self.pipelines = {c: KeypointPipeline(annotation.for_camera(c), settings) for c in self.cameras}
+        self.settings = next(iter(self.pipelines.values())).settings
+
+    @property
+    def num_points(self) -> int:
+        return self.annotation.num_points
+
+    def reset(self) -> None:
+        for p in self.pipelines.values():
+            p.reset()
+
+    def __call__(self, rgb: dict, depth: dict | None = None, intrinsics: dict | None = None,
+                 world_from_camera: dict | None = None) -> KeypointFrame:
+        missing = [c for c in self.cameras if c not in rgb]
+        if missing:
+            raise P3POError(f"no image from camera(s) {missing}, on which the annotation has points "
+                            f"(cameras given: {sorted(rgb)}): give every annotated camera")
+        k = self.num_points
+        out = KeypointFrame(np.zeros((k, 2), np.float32), np.zeros((k, 3), np.float32), np.zeros(k, bool))
+        for c, pipe in self.pipelines.items():
+            fr = pipe(rgb[c], (depth or {}).get(c), (intrinsics or {}).get(c), (world_from_camera or {}).get(c))
+            idx = self.index[c]
+            out.points_2d[idx], out.points_3d[idx], out.visible[idx] = fr.points_2d, fr.points_3d, fr.visible
+        return out

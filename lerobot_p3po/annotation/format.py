@@ -3,11 +3,18 @@
 A person clicks K points on one frame of one episode; the order of the points is the order in
 which the policy sees them. The file is JSON (versioned) with the reference image saved as a PNG
 beside it, so an annotation made on one dataset can be propagated onto another.
+
+Several cameras (version 2): the points may lie on different cameras of that frame (`cameras`, one
+camera key per point); each camera has its reference image (`<name>.<camera>.png` beside the JSON
+for every camera but the first) and its size. Each camera's points are found and tracked on its own
+stream (`for_camera`), and the policy sees them all, in annotation order. A one-camera annotation is
+written as version 1, as before, and version-1 files load unchanged.
 """
 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import datetime as _dt
 import json
 from dataclasses import asdict, dataclass, field
@@ -16,9 +23,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from lerobot_p3po.cameras import camera_name
 from lerobot_p3po.errors import P3POError
 
-ANNOTATION_VERSION = 1
+ANNOTATION_VERSION = 2  # the newest this code reads; one camera is still written as 1
 
 
 class AnnotationError(P3POError):
@@ -51,6 +59,13 @@ class Annotation:
     image_file: str = ""  # PNG beside the JSON
     # Not serialised into the JSON: the reference frame itself (H, W, 3) uint8 RGB.
     image: np.ndarray | None = field(default=None, repr=False, compare=False)
+    # Several cameras (version 2): the camera key of each point; None: every point is on `camera`.
+    # `camera`, `image_size`, `image_file` and `image` are then the first point's camera's, and the
+    # other cameras' are in these dicts, keyed by camera (`images`, RGB frames, is not serialised).
+    cameras: list[str] | None = None
+    image_sizes: dict[str, list[int]] = field(default_factory=dict)
+    image_files: dict[str, str] = field(default_factory=dict)
+    images: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def num_points(self) -> int:
@@ -59,6 +74,68 @@ class Annotation:
     @property
     def points_array(self) -> np.ndarray:
         return np.asarray(self.points, dtype=np.float32).reshape(-1, 2)
+
+    # ---- cameras -----------------------------------------------------------------------------
+    @property
+    def point_cameras(self) -> list[str]:
+        """The camera key of each point."""
+        return list(self.cameras) if self.cameras else [self.camera] * self.num_points
+
+    @property
+    def camera_names(self) -> list[str]:
+        """The cameras with points, in order of their first point."""
+        return list(dict.fromkeys(self.point_cameras))
+
+    @property
+    def point_names(self) -> list[str]:
+        """Each point's name in column names: its label, or `<camera>/<label>` with several cameras
+        (`front/handle` for observation.images.front)."""
+        if not self.cameras:
+            return list(self.labels)
+        return [f"{camera_name(c)}/{lab}" for c, lab in zip(self.cameras, self.labels, strict=True)]
+
+    def indices_of(self, camera: str) -> list[int]:
+        return [i for i, c in enumerate(self.point_cameras) if c == camera]
+
+    def size_of(self, camera: str) -> list[int]:
+        return list(self.image_size) if camera == self.camera else list(self.image_sizes[camera])
+
+    def image_of(self, camera: str) -> np.ndarray | None:
+        return self.image if camera == self.camera else self.images.get(camera)
+
+    def for_camera(self, camera: str) -> Annotation:
+        """The one-camera annotation of `camera`'s points (what its pipeline finds and tracks)."""
+        idx = self.indices_of(camera)
+        if not idx:
+            raise AnnotationError(f"the annotation has no point on {camera}: its cameras are {self.camera_names}")
+        ids = renumber_objects([self.object_ids[i] for i in idx]) if self.object_ids is not None else None
+        return dataclasses.replace(
+            self, points=[self.points[i] for i in idx], labels=[self.labels[i] for i in idx], camera=camera,
+            image_size=self.size_of(camera), image=self.image_of(camera), object_ids=ids,
+            landmarks=[self.landmarks[i] for i in idx] if self.landmarks else None,
+            image_file=self.image_file if camera == self.camera else self.image_files.get(camera, ""),
+            cameras=None, image_sizes={}, image_files={}, images={},
+        )
+
+    def _validate_cameras(self) -> None:
+        cams = self.cameras
+        if not isinstance(cams, list) or not all(isinstance(c, str) and c for c in cams):
+            raise AnnotationError(f"cameras must be a list of camera keys, one per point, got {cams!r}")
+        if len(cams) != self.num_points:
+            raise AnnotationError(f"{self.num_points} points but {len(cams)} cameras: give one camera per point")
+        if cams[0] != self.camera:
+            raise AnnotationError(f"camera is {self.camera} but the first point is on {cams[0]}: they must agree")
+        for c in dict.fromkeys(cams):
+            if c == self.camera:
+                continue
+            size = self.image_sizes.get(c)
+            if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and v > 0 for v in size)):
+                raise AnnotationError(f"no image size [height, width] for camera {c} in image_sizes: "
+                                      "re-save the annotation with `lerobot-p3po annotate`")
+            img = self.images.get(c)
+            if img is not None and list(img.shape[:2]) != size:
+                raise AnnotationError(f"{c}'s reference image is {img.shape[1]}x{img.shape[0]} but image_sizes "
+                                      f"says {size[1]}x{size[0]}")
 
     def validate(self) -> Annotation:
         try:  # a hand-edited file may hold anything
@@ -88,14 +165,23 @@ class Annotation:
                 raise AnnotationError(
                     f"{self.num_points} points but {len(ids)} object_ids: give one object id per point"
                 )
-        outside = (pts[:, 0] < 0) | (pts[:, 0] > w - 1) | (pts[:, 1] < 0) | (pts[:, 1] > h - 1)
+        if self.cameras is not None:
+            self._validate_cameras()
+            if set(self.cameras) == {self.camera}:
+                self.cameras = None  # one camera after all: written as version 1
+        cams = np.asarray(self.point_cameras)
+        hw = np.asarray([self.size_of(c) for c in cams], np.float32).reshape(-1, 2)
+        outside = (pts[:, 0] < 0) | (pts[:, 0] > hw[:, 1] - 1) | (pts[:, 1] < 0) | (pts[:, 1] > hw[:, 0] - 1)
         if outside.any():
             i = int(np.flatnonzero(outside)[0])
+            where = f" of {cams[i]}" if self.cameras else ""
             raise AnnotationError(
-                f"point {i} ({self.labels[i]}) at {pts[i].tolist()} is outside the {w}x{h} image: "
-                "move it inside the frame"
+                f"point {i} ({self.labels[i]}) at {pts[i].tolist()} is outside the {int(hw[i, 1])}x{int(hw[i, 0])} "
+                f"image{where}: move it inside the frame"
             )
+        # Only points on one camera can be the same pixel.
         d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
+        d[cams[:, None] != cams[None]] = 1e9
         if (d < 1.0).any():
             i, j = np.argwhere(d < 1.0)[0]
             raise AnnotationError(
@@ -116,12 +202,17 @@ class Annotation:
 
     # ---- (de)serialisation -------------------------------------------------------------------
     def to_dict(self, with_image: bool = False) -> dict:
-        d = asdict(self)
+        d = asdict(dataclasses.replace(self, image=None, images={}))
         d.pop("image")
+        d.pop("images")
+        if self.cameras is None:  # one camera: the version-1 file, readable by older releases
+            for key in ("cameras", "image_sizes", "image_files"):
+                d.pop(key)
+        d["version"] = 1 if self.cameras is None else ANNOTATION_VERSION
         if with_image and self.image is not None:
-            ok, png = cv2.imencode(".png", cv2.cvtColor(self.image, cv2.COLOR_RGB2BGR))
-            assert ok
-            d["image_png_base64"] = base64.b64encode(png.tobytes()).decode()
+            d["image_png_base64"] = _png_base64(self.image)
+        if with_image and self.cameras is not None and self.images:
+            d["images_png_base64"] = {c: _png_base64(img) for c, img in self.images.items()}
         return d
 
     @classmethod
@@ -138,20 +229,17 @@ class Annotation:
                 f"({ANNOTATION_VERSION}): upgrade lerobot_policy_p3po"
             )
         png = d.pop("image_png_base64", None)
-        known = {f for f in cls.__dataclass_fields__ if f != "image"}
+        pngs = d.pop("images_png_base64", None) or {}
+        known = {f for f in cls.__dataclass_fields__ if f not in ("image", "images")}
         unknown = set(d) - known
         if unknown:
             raise AnnotationError(f"unknown annotation fields {sorted(unknown)}: is this a P3-PO annotation?")
         ann = cls(**d)
         if png is not None:
-            try:
-                bgr = cv2.imdecode(np.frombuffer(base64.b64decode(png), np.uint8), cv2.IMREAD_COLOR)
-            except (ValueError, TypeError):  # not base64 at all
-                bgr = None
-            if bgr is None:
-                raise AnnotationError("the annotation's embedded reference image is not a PNG: re-run the command "
-                                      "that wrote it")
-            ann.image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            ann.image = _decode_png(png)
+        if not isinstance(pngs, dict):
+            raise AnnotationError("images_png_base64 must map cameras to PNGs: re-run the command that wrote it")
+        ann.images = {c: _decode_png(v) for c, v in pngs.items()}
         return ann
 
     def save(self, path: str | Path) -> Path:
@@ -161,6 +249,10 @@ class Annotation:
         if self.image is not None:
             self.image_file = path.with_suffix(".png").name
             cv2.imwrite(str(path.with_suffix(".png")), cv2.cvtColor(self.image, cv2.COLOR_RGB2BGR))
+        for camera, img in (self.images.items() if self.cameras else ()):  # one PNG per other camera
+            png = path.with_suffix(f".{camera_name(camera)}.png")
+            self.image_files[camera] = png.name
+            cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
         tmp.replace(path)
@@ -177,13 +269,33 @@ class Annotation:
             raise AnnotationError(f"{path} is not valid JSON ({e}): re-save it with `lerobot-p3po annotate`") from None
         ann = cls.from_dict(d)
         if ann.image_file:
-            img_path = path.parent / ann.image_file
-            if not img_path.is_file():
-                raise AnnotationError(
-                    f"reference image {img_path} is missing: keep the PNG next to {path.name}"
-                )
-            bgr = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise AnnotationError(f"reference image {img_path} is not a readable image: re-save the annotation")
-            ann.image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            ann.image = _read_png(path, ann.image_file)
+        ann.images = {c: _read_png(path, f) for c, f in ann.image_files.items()}
         return ann.validate()
+
+
+def _png_base64(rgb: np.ndarray) -> str:
+    ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    assert ok
+    return base64.b64encode(png.tobytes()).decode()
+
+
+def _decode_png(text: str) -> np.ndarray:
+    try:
+        bgr = cv2.imdecode(np.frombuffer(base64.b64decode(text), np.uint8), cv2.IMREAD_COLOR)
+    except (ValueError, TypeError):  # not base64 at all
+        bgr = None
+    if bgr is None:
+        raise AnnotationError("the annotation's embedded reference image is not a PNG: re-run the command "
+                              "that wrote it")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _read_png(json_path: Path, name: str) -> np.ndarray:
+    img_path = json_path.parent / name
+    if not img_path.is_file():
+        raise AnnotationError(f"reference image {img_path} is missing: keep the PNG next to {json_path.name}")
+    bgr = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise AnnotationError(f"reference image {img_path} is not a readable image: re-save the annotation")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)

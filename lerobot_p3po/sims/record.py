@@ -9,7 +9,9 @@ Episode i is the expert's rollout from env seed `seed + j` (j counts attempts); 
 expert fails is not recorded and is logged. `observation.image`, `observation.state` and `action`
 are what lerobot-eval feeds a policy from the same env and seed (for MetaWorld: LeRobot's wrapper,
 camera and flips; MetaWorld's own scripted expert acts). Every frame also carries the sim's
-ground-truth landmarks, and depth and calibration where the env renders them. The dataset is
+ground-truth landmarks, and depth and calibration where the env renders them. With several xArm
+cameras (`--env.cameras='[front,side]'`) each is recorded under LeRobot's multi-camera key
+`observation.images.<name>`, with its depth, calibration and landmarks (lerobot_p3po.cameras). The dataset is
 assembled under `<root>.partial` and renamed to `<root>` only when complete, so an interrupted run
 never leaves a dataset that looks finished.
 """
@@ -27,7 +29,7 @@ import numpy as np
 from lerobot.envs.configs import EnvConfig
 from tqdm import tqdm
 
-from lerobot_p3po.dataset.columns import LANDMARKS_3D, LANDMARKS_PX, LANDMARKS_VISIBLE
+from lerobot_p3po.cameras import OBS_IMAGE, CameraKeys, keys_of
 from lerobot_p3po.errors import P3POError, parse_flags
 from lerobot_p3po.sims.metaworld.config import MetaworldRGBDEnv, check_task, require_metaworld
 from lerobot_p3po.sims.xarm import XarmEnv
@@ -68,6 +70,14 @@ class Sim:
     action_names: tuple[str, ...] = ("dx", "dy", "dz", "gripper")
     landmark_index: list[int] | None = None  # the env's landmarks this task has (None: all)
     landmark_objects: tuple[str, ...] = ()  # the object each landmark lies on (annotate groups by it)
+    # The recorded cameras: (LeRobot keys, the env's camera name or None for its only camera, K,
+    # world_from_camera); K and the pose are None where the env knows no calibration.
+    views: list[tuple[CameraKeys, str | None, np.ndarray | None, np.ndarray | None]] = field(default_factory=list)
+
+    def __post_init__(self):
+        if not self.views:  # one camera, the env's `intrinsics` / `world_from_camera` where it renders depth
+            calib = (self.env.intrinsics, self.env.world_from_camera) if self.has_depth else (None, None)
+            self.views = [(keys_of(OBS_IMAGE), None, *calib)]
 
 
 def open_sim(env_cfg: EnvConfig) -> Sim:
@@ -83,10 +93,14 @@ def open_sim(env_cfg: EnvConfig) -> Sim:
 
         env = (XarmPlaceEnv if env_cfg.task == "XarmPlace-v0" else XarmLiftEnv)(**env_cfg.env_kwargs())
         yaw = ("wrist_yaw",) if env.control_yaw else ()
+        several = len(env.cameras) > 1
+        views = [(env.obs_keys(c), c if several else None, k, env.camera_pose(i))
+                 for c, i, k in zip(env.cameras, env._cam_ids, env.intrinsics_of, strict=True)]
         return Sim(env, run_expert_episode, env.landmark_names, env.render_depth, "xarm7", env_cfg.episode_length,
                    # the table at ~1 m, the floor up to the far clip; log quantisation keeps ~1 mm at the table
                    float(env.depth_far), ("eef.x", "eef.y", "eef.z", "gripper", *yaw),
-                   ("dx", "dy", "dz", "gripper", *(("dyaw",) if yaw else ())), landmark_objects=env.landmark_objects)
+                   ("dx", "dy", "dz", "gripper", *(("dyaw",) if yaw else ())), landmark_objects=env.landmark_objects,
+                   views=views)
     if isinstance(env_cfg, MetaworldEnv | MetaworldRGBDEnv):
         require_metaworld()
         from lerobot_p3po.sims.metaworld.env import DEPTH_FAR_M, LANDMARK_NAMES, LANDMARK_OBJECTS, MetaworldSim
@@ -112,53 +126,56 @@ def dataset_features(sim: Sim, use_videos: bool) -> dict:
     env, names = sim.env, sim.landmark_names
     h, w = env.height, env.width
     visual = "video" if use_videos else "image"
-    image = {"dtype": visual, "shape": (h, w, 3), "names": ["height", "width", "channels"]}
-    cam = {}
-    if sim.has_depth:  # the envs that render depth also know their calibration
-        cam = {
-            "camera_intrinsics": env.intrinsics.round(6).tolist(),
-            "camera_extrinsics": env.world_from_camera.round(6).tolist(),
-            "camera_model": "pinhole",
-            "camera_convention": "opencv (x right, y down, z forward); extrinsics are world_from_camera",
-        }
-        image["info"] = cam
-    feats = {
-        "observation.image": image,
+    feats, calib = {}, {}
+    for keys, _, k, pose in sim.views:
+        image = {"dtype": visual, "shape": (h, w, 3), "names": ["height", "width", "channels"]}
+        cam = {}
+        if k is not None:  # the envs that render depth also know their calibration
+            cam = {
+                "camera_intrinsics": np.asarray(k).round(6).tolist(),
+                "camera_extrinsics": np.asarray(pose).round(6).tolist(),
+                "camera_model": "pinhole",
+                "camera_convention": "opencv (x right, y down, z forward); extrinsics are world_from_camera",
+            }
+            image["info"] = cam
+        feats[keys.image], calib[keys.image] = image, cam
+    # The order of the one-camera recordings: images, state, action, landmarks, depth.
+    feats |= {
         "observation.state": {"dtype": "float32", "shape": (len(sim.state_names),), "names": list(sim.state_names)},
         "action": {"dtype": "float32", "shape": (len(sim.action_names),), "names": list(sim.action_names)},
-        LANDMARKS_PX: {
+    }
+    for keys, *_ in sim.views:
+        cam = calib[keys.image]
+        feats[keys.landmarks_px] = {
             "dtype": "float32", "shape": (2 * len(names),), "names": [f"{n}.{c}" for n in names for c in ("u", "v")],
             "info": {"landmark_objects": list(sim.landmark_objects)},
-        },
-        LANDMARKS_VISIBLE: {"dtype": "float32", "shape": (len(names),), "names": list(names)},
-        LANDMARKS_3D: {
-            "dtype": "float32", "shape": (3 * len(names),), "names": [f"{n}.{c}" for n in names for c in "xyz"],
-        },
-    }
-    if sim.has_depth:
-        feats["observation.depth"] = {
-            "dtype": visual, "shape": (h, w, 1), "names": ["height", "width", "channels"],
-            "info": {"is_depth_map": True, **cam},
         }
+        feats[keys.landmarks_visible] = {"dtype": "float32", "shape": (len(names),), "names": list(names)}
+        feats[keys.landmarks_3d] = {
+            "dtype": "float32", "shape": (3 * len(names),), "names": [f"{n}.{c}" for n in names for c in "xyz"],
+        }
+        if sim.has_depth:
+            feats[keys.depth] = {
+                "dtype": visual, "shape": (h, w, 1), "names": ["height", "width", "channels"],
+                "info": {"is_depth_map": True, **cam},
+            }
     return feats
 
 
-def _frame(obs: dict, action: np.ndarray, task: str, index: list[int] | None) -> dict:
+def _frame(obs: dict, action: np.ndarray, task: str, sim: Sim) -> dict:
     def pick(key: str, width: int) -> np.ndarray:
         a = np.asarray(obs[key], np.float32).reshape(-1, width)
-        return (a if index is None else a[index]).ravel()
+        return (a if sim.landmark_index is None else a[sim.landmark_index]).ravel()
 
-    frame = {
-        "observation.image": obs["pixels"],
-        "observation.state": np.asarray(obs["agent_pos"], np.float32),
-        "action": action.astype(np.float32),
-        LANDMARKS_PX: pick("landmarks_px", 2),
-        LANDMARKS_VISIBLE: pick("landmarks_visible", 1),
-        LANDMARKS_3D: pick("landmarks_3d", 3),
-        "task": task,
-    }
-    if "depth" in obs:
-        frame["observation.depth"] = obs["depth"]
+    frame = {"observation.state": np.asarray(obs["agent_pos"], np.float32), "action": action.astype(np.float32),
+             "task": task}
+    for keys, name, _, _ in sim.views:
+        frame[keys.image] = obs["pixels"] if name is None else obs["pixels"][name]
+        frame[keys.landmarks_px] = pick(keys.env(keys.landmarks_px), 2)
+        frame[keys.landmarks_visible] = pick(keys.env(keys.landmarks_visible), 1)
+        frame[keys.landmarks_3d] = pick(keys.env(keys.landmarks_3d), 3)
+        if keys.env(keys.depth) in obs:
+            frame[keys.depth] = obs[keys.env(keys.depth)]
     return frame
 
 
@@ -197,7 +214,7 @@ def record(cfg: RecordConfig) -> Path:
             attempt += 1
             ok, steps = sim.run_expert_episode(
                 env, seed, sim.max_steps,
-                on_step=lambda obs, act: ds.add_frame(_frame(obs, act, env.task_description, sim.landmark_index)),
+                on_step=lambda obs, act: ds.add_frame(_frame(obs, act, env.task_description, sim)),
             )
             if ok:
                 ds.save_episode()

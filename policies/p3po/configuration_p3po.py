@@ -1,7 +1,9 @@
 """`--policy.type=p3po`: the point policy of P3-PO (paper §IV-B), defaults of the official code.
 
 The policy reads only the K annotated points, lifted to 3D and flattened (`observation.keypoints`,
-K*3 values in annotation order), and optionally the robot state. The annotation and the keypoint
+K*3 values in annotation order, over one camera or several), and optionally the robot state. On a
+`--depth=none` dataset the points are pixels (u, v, 0): the encoder then reads the 2 values of each
+point (`point_dim`), the graph holds pixel distances and the noise is in pixels. The annotation and the keypoint
 pipeline's settings travel in this config (config.json of every checkpoint), so that lerobot-eval
 can redo correspondence, tracking and lifting online with no other flag.
 """
@@ -50,6 +52,11 @@ class P3POConfig(PreTrainedConfig):
     """Also feed observation.state (proprioception) to the encoder; off in the paper."""
     keypoint_noise_m: float = 0.0
     """Training only: std (m) of a random offset per keypoint coordinate, shared by a sample's history; 0: off."""
+    keypoint_noise_px: float = 0.0
+    """The same for 2D keypoints (a --depth=none dataset), in pixels; 0: off."""
+    point_dim: int | None = None
+    """Values per keypoint the encoder reads: 3 (x, y, z), or 2 (u, v: a --depth=none dataset, whose z is
+    always 0); None: from the dataset's pipeline settings when training starts (older checkpoints: 3)."""
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {"STATE": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD}
     )
@@ -96,6 +103,10 @@ class P3POConfig(PreTrainedConfig):
                             "leave --policy.normalization_mapping at its default")
         if self.keypoint_noise_m < 0:
             raise P3POError(f"--policy.keypoint_noise_m={self.keypoint_noise_m} must be >= 0 (metres; 0: off)")
+        if self.keypoint_noise_px < 0:
+            raise P3POError(f"--policy.keypoint_noise_px={self.keypoint_noise_px} must be >= 0 (pixels; 0: off)")
+        if self.point_dim not in (None, 2, 3):
+            raise P3POError(f"--policy.point_dim={self.point_dim}: use 3 (3D points), 2 (pixels) or null (the data's)")
         if self.keypoints_source not in KEYPOINT_SOURCES:
             raise P3POError(
                 f"unknown --policy.keypoints_source={self.keypoints_source}: use pipeline or landmarks"
@@ -126,6 +137,20 @@ class P3POConfig(PreTrainedConfig):
     @property
     def num_points(self) -> int:
         return self.input_features[OBS_KEYPOINTS].shape[0] // 3
+
+    @property
+    def coords(self) -> int:
+        """Values per keypoint the model reads (point_dim; 3 where it was never set)."""
+        return self.point_dim or 3
+
+    def check_noise(self) -> None:
+        """The training noise must be in the keypoints' unit (metres in 3D, pixels in 2D)."""
+        if self.coords == 2 and self.keypoint_noise_m > 0:
+            raise P3POError("the keypoints are pixels (a --depth=none dataset): give the noise as "
+                            "--policy.keypoint_noise_px, not keypoint_noise_m")
+        if self.coords == 3 and self.keypoint_noise_px > 0:
+            raise P3POError("the keypoints are 3D (metres): give the noise as --policy.keypoint_noise_m, "
+                            "not keypoint_noise_px")
 
     def resolve_history(self, fps: float) -> None:
         """Sets history_stride from history_s and the dataset's fps, unless it was given."""
@@ -167,6 +192,13 @@ class P3POConfig(PreTrainedConfig):
         info = ft.get("info") or {}
         self.annotation = info.get(INFO_ANNOTATION, self.annotation)
         self.pipeline = info.get(INFO_PIPELINE, self.pipeline)
+        dims = 2 if (self.pipeline or {}).get("depth") == "none" else 3
+        if self.point_dim is not None and self.point_dim != dims:
+            raise P3POError(
+                f"the policy reads {self.point_dim} values per keypoint but the dataset's keypoints have {dims} "
+                "(--depth=none gives 2): train from scratch on this dataset"
+            )
+        self.point_dim = dims
         if self.annotation is None:
             logger.warning(
                 f"the dataset's {OBS_KEYPOINTS} carries no {INFO_ANNOTATION}: the policy will train, but "

@@ -176,11 +176,15 @@ class P3POPolicy(PreTrainedPolicy):
         if dataset_meta is not None:  # training: the history span in frames follows the dataset's fps
             config.resolve_history(dataset_meta.fps)
         config.validate_features()
+        config.check_noise()
         self.config = config
         k3 = config.input_features[OBS_KEYPOINTS].shape[0]
         self.state_dim = config.input_features[OBS_STATE].shape[0] if config.use_state else 0
         k = k3 // 3
-        point_dim = k3 if config.representation == "points" else k * (k - 1) // 2
+        # The values of each point the model reads: all 3, or (u, v) of 2D points (their z is always 0).
+        coord_idx = torch.tensor([3 * i + c for i in range(k) for c in range(config.coords)])
+        self.register_buffer("_coord_idx", coord_idx, persistent=False)  # moves with the model, not saved
+        point_dim = k * config.coords if config.representation == "points" else k * (k - 1) // 2
         action_dim = config.output_features[ACTION].shape[0]
         self.model = PointPolicyNet(config, point_dim + self.state_dim, action_dim)
         # Normalisation (the dataset's mean/std), saved with the weights; `graph` divides distances by
@@ -210,19 +214,21 @@ class P3POPolicy(PreTrainedPolicy):
 
     # ---- features: raw keypoints (+ state) -> per-step model inputs ----------------------------
     def point_features(self, keypoints: Tensor, state: Tensor | None = None) -> Tensor:
-        """(..., K*3) raw keypoints (metres) and raw state -> (..., D) normalised model input."""
+        """(..., K*3) raw keypoints (metres, or pixels with z = 0) and raw state -> (..., D) normalised
+        model input."""
         k3 = self.kp_mean.shape[0]
         if keypoints.shape[-1] != k3:
             raise P3POError(
                 f"the policy was trained on {k3 // 3} keypoints but got {keypoints.shape[-1] / 3:g}: "
                 "use data propagated from the policy's annotation"
             )
+        idx = self._coord_idx
         if self.config.representation == "points":
-            x = (keypoints - self.kp_mean) / self.kp_std.clamp(min=MIN_KEYPOINT_STD)
+            x = ((keypoints - self.kp_mean) / self.kp_std.clamp(min=MIN_KEYPOINT_STD))[..., idx]
         else:
-            p = keypoints.unflatten(-1, (-1, 3))
+            p = keypoints.unflatten(-1, (-1, 3))[..., : self.config.coords]
             d = (p[..., self._pair_i, :] - p[..., self._pair_j, :]).norm(dim=-1)
-            x = d / self.kp_std.mean().clamp(min=MIN_KEYPOINT_STD)
+            x = d / self.kp_std[idx].mean().clamp(min=MIN_KEYPOINT_STD)
         if self.config.use_state:
             x = torch.cat([x, (state - self.state_mean) / (self.state_std + EPS)], dim=-1)
         return x
@@ -245,10 +251,14 @@ class P3POPolicy(PreTrainedPolicy):
             raise P3POError(f"the batch has no {OBS_KEYPOINTS}: run `lerobot-p3po propagate` on the dataset")
         batch = self._with_history(batch)
         kp = batch[OBS_KEYPOINTS]
-        if self.training and self.config.keypoint_noise_m > 0:
+        noise = self.config.keypoint_noise_m if self.config.coords == 3 else self.config.keypoint_noise_px
+        if self.training and noise > 0:
             # One offset per sample and coordinate, the same over its history: the propagation's
             # errors persist over frames (biases of a few mm), they are not frame-to-frame jitter.
-            kp = kp + self.config.keypoint_noise_m * torch.randn_like(kp[:, :1])
+            offset = noise * torch.randn_like(kp[:, :1])
+            if self.config.coords == 2:
+                offset[..., 2::3] = 0.0  # a 2D point's z stays 0
+            kp = kp + offset
         x = self.point_features(kp, batch.get(OBS_STATE))  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
         c, s = self.config.chunk_size, self.config.stride

@@ -9,10 +9,14 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 
+from lerobot_p3po.cameras import camera_key
 from lerobot_p3po.errors import P3POError
 
 GYM_NAMESPACE = "lerobot_p3po"
 TASKS = ("XarmLift-v0", "XarmPlace-v0")
+# --env.cameras names -> the scene's cameras: `front` is gym-xarm's camera0 (every recording made before
+# several cameras existed), `side` a fixed camera scene.py adds at the table's far end.
+CAMERAS = {"front": "camera0", "side": "side_camera"}
 
 
 @EnvConfig.register_subclass("xarm")
@@ -29,6 +33,10 @@ class XarmEnv(EnvConfig):
     observation_height: int = 224
     observation_width: int = 224
     render_depth: bool = True
+    # The cameras that render (scene.CAMERAS: front = the scene's camera0, side = a fixed camera at the
+    # table's far end). One: `observation.image` as always; several ('[front,side]'):
+    # `observation.images.<name>` each, with its depth and calibration (lerobot_p3po.cameras).
+    cameras: list[str] = field(default_factory=lambda: ["front"])
     # The object (objects.py): a shape, or a list that each episode draws one from ('[cube,box]').
     object: str = "cube"  # cube | box | cylinder | prism | capsule
     cube_rgba: list[float] | None = None  # the object's [r, g, b, a] in [0, 1], any shape; None = teal
@@ -63,7 +71,15 @@ class XarmEnv(EnvConfig):
         if self.episode_length is None:
             self.episode_length = 400 if self.task == "XarmPlace-v0" else 250
         h, w = self.observation_height, self.observation_width
-        self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3))
+        unknown = [c for c in self.cameras if c not in CAMERAS]
+        if not self.cameras or unknown or len(set(self.cameras)) != len(self.cameras):
+            raise P3POError(f"--env.cameras={self.cameras}: name each camera once, from {', '.join(CAMERAS)}")
+        if len(self.cameras) == 1:
+            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3))
+        else:  # LeRobot's multi-camera convention: pixels/<name> -> observation.images.<name>
+            for c in self.cameras:
+                self.features[f"pixels/{c}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3))
+                self.features_map[f"pixels/{c}"] = camera_key(c, several=True)
         n = 5 if self.control_yaw else 4
         self.features[ACTION] = PolicyFeature(type=FeatureType.ACTION, shape=(n,))
         self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(n,))
@@ -97,6 +113,7 @@ class XarmEnv(EnvConfig):
             "observation_height": self.observation_height,
             "observation_width": self.observation_width,
             "render_depth": self.render_depth,
+            "cameras": list(self.cameras),
             "cube_rgba": self.cube_rgba,
             "cube_half_size": self.cube_half_size,
             "object": self.object,

@@ -17,6 +17,12 @@ Observations (dict):
   landmarks_3d       (3L,) float32     ground-truth landmark positions in the camera frame (m, OpenCV
                                        axes), visible or not: the keypoint oracle's input
 
+Several cameras (`cameras=["front", "side"]`): `pixels` is a dict {name: RGB} (LeRobot makes it
+`observation.images.<name>`), and each camera's depth, calibration and landmarks come under
+`images.<name>_depth`, `camera_intrinsics.<name>`, `camera_extrinsics.<name>`, `landmarks_px.<name>`,
+`landmarks_visible.<name>`, `landmarks_3d.<name>` (lerobot_p3po.cameras). With one camera (the
+default, `front`: the scene's camera0) the keys are the ones above.
+
 Actions: Box(-1, 1, (4,)): xyz moves of the gripper (1/20 of the action is added to the mocap
 target each step, as in gym-xarm) and the gripper command (+1 closes, -1 opens). With
 control_yaw, (5,): a fifth entry turns the wrist about the vertical, YAW_STEP_RAD per step at 1.
@@ -31,8 +37,10 @@ import mujoco
 import numpy as np
 
 from lerobot_p3po import geometry
+from lerobot_p3po.cameras import camera_key, keys_of
 from lerobot_p3po.errors import P3POError
 from lerobot_p3po.sims.xarm.objects import ObjectShape, grasp_yaw, make_shape, parse_objects, yaw_quat
+from lerobot_p3po.sims.xarm.config import CAMERAS
 from lerobot_p3po.sims.xarm.scene import (
     CUBE_DEFAULT_XY,
     GRIPPER_DEFAULT_POS,
@@ -97,6 +105,7 @@ class XarmLiftEnv(gym.Env):
         lift_height: float = 0.05,
         depth_far: float = 4.0,
         render_mode: str = "rgb_array",
+        cameras: list[str] | tuple[str, ...] = ("front",),
         scene: dict | None = None,
     ):
         # Unset variants keep SceneOptions' defaults (the scene's own cube).
@@ -126,28 +135,37 @@ class XarmLiftEnv(gym.Env):
         self.lift_height = float(lift_height)
         self.depth_far = float(depth_far)
         self.height, self.width = observation_height, observation_width
+        self.cameras = tuple(cameras)
+        unknown = [c for c in self.cameras if c not in CAMERAS]
+        if not self.cameras or unknown or len(set(self.cameras)) != len(self.cameras):
+            raise SceneError(f"cameras={list(self.cameras)}: name each camera once, from {', '.join(CAMERAS)}")
         self._renderer: mujoco.Renderer | None = None
         self.gripper_rotation = np.array([0.0, 1.0, 0.0, 0.0])  # fingers down (wrist yaw 0)
         self._rest_rotation = np.diag([1.0, -1.0, -1.0])  # that quaternion as a matrix
         self._use_scene(self.shapes[0])
         self._symmetry_turn = 0.0
-        self.intrinsics = geometry.intrinsics_from_fovy(
-            float(self.model.cam_fovy[self._cam]), self.height, self.width)
+        self.intrinsics_of = [geometry.intrinsics_from_fovy(float(self.model.cam_fovy[i]), self.height, self.width)
+                              for i in self._cam_ids]
+        self.intrinsics = self.intrinsics_of[0]
 
         h, w, n_lm = self.height, self.width, len(self.landmark_names)
         n_act = 5 if self.control_yaw else 4
         box = gym.spaces.Box
-        spaces = {
-            "pixels": box(0, 255, (h, w, 3), np.uint8),
-            "agent_pos": box(-10.0, 10.0, (n_act,), np.float32),
-            "camera_intrinsics": box(-1e6, 1e6, (9,), np.float32),
-            "camera_extrinsics": box(-1e6, 1e6, (16,), np.float32),
-            "landmarks_px": box(-1e6, 1e6, (2 * n_lm,), np.float32),
-            "landmarks_visible": box(0.0, 1.0, (n_lm,), np.float32),
-            "landmarks_3d": box(-1e6, 1e6, (3 * n_lm,), np.float32),
-        }
-        if render_depth:
-            spaces["depth"] = box(0.0, self.depth_far, (h, w, 1), np.float32)
+        rgb = box(0, 255, (h, w, 3), np.uint8)
+        several = len(self.cameras) > 1
+        spaces = {"pixels": gym.spaces.Dict({c: rgb for c in self.cameras}) if several else rgb,
+                  "agent_pos": box(-10.0, 10.0, (n_act,), np.float32)}
+        for c in self.cameras:
+            keys = self.obs_keys(c)
+            spaces |= {
+                keys.env(keys.intrinsics): box(-1e6, 1e6, (9,), np.float32),
+                keys.env(keys.extrinsics): box(-1e6, 1e6, (16,), np.float32),
+                keys.env(keys.landmarks_px): box(-1e6, 1e6, (2 * n_lm,), np.float32),
+                keys.env(keys.landmarks_visible): box(0.0, 1.0, (n_lm,), np.float32),
+                keys.env(keys.landmarks_3d): box(-1e6, 1e6, (3 * n_lm,), np.float32),
+            }
+            if render_depth:
+                spaces[keys.env(keys.depth)] = box(0.0, self.depth_far, (h, w, 1), np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
         self.action_space = box(-1.0, 1.0, (n_act,), np.float32)
 
@@ -169,7 +187,8 @@ class XarmLiftEnv(gym.Env):
         self.model, self.data, self._renderer = self._scenes[shape.name]
         self.shape, self.opts = shape, opts
         m = self.model
-        self._cam = m.camera("camera0").id
+        self._cam_ids = [m.camera(CAMERAS[c]).id for c in self.cameras]
+        self._cam = self._cam_ids[0]  # the first camera: `intrinsics`, `world_from_camera`, render()
         self._object_joint = m.joint("object_joint0")
         self._object_body = m.body("object").id
         self._grasp_site = m.site("grasp").id
@@ -215,14 +234,22 @@ class XarmLiftEnv(gym.Env):
     def gripper_angle(self) -> float:
         return float(self.data.qpos[self._finger_joint.qposadr[0]])
 
+    def obs_keys(self, camera: str):
+        """The LeRobot keys of `camera`'s image, depth, calibration and landmarks (lerobot_p3po.cameras)."""
+        return keys_of(camera_key(camera, len(self.cameras) > 1))
+
+    def camera_pose(self, cam_id: int) -> np.ndarray:
+        """4x4 pose of a camera in the world, OpenCV axes (MuJoCo cameras look down -z, y up)."""
+        t = np.eye(4)
+        r = self.data.cam_xmat[cam_id].reshape(3, 3)
+        t[:3, :3] = r @ np.diag([1.0, -1.0, -1.0])
+        t[:3, 3] = self.data.cam_xpos[cam_id]
+        return t
+
     @property
     def world_from_camera(self) -> np.ndarray:
-        """4x4 pose of camera0 in the world, OpenCV axes (MuJoCo cameras look down -z, y up)."""
-        t = np.eye(4)
-        r = self.data.cam_xmat[self._cam].reshape(3, 3)
-        t[:3, :3] = r @ np.diag([1.0, -1.0, -1.0])
-        t[:3, 3] = self.data.cam_xpos[self._cam]
-        return t
+        """The first camera's pose (camera0 by default)."""
+        return self.camera_pose(self._cam)
 
     def is_success(self) -> bool:
         bottom = self.object_pos[2] - self.shape.half_height
@@ -247,7 +274,7 @@ class XarmLiftEnv(gym.Env):
         the finger as the gripper closes). Chosen once, at the rest pose (wrist yaw 0): without
         control_yaw the gripper keeps that orientation, so the vertex stays on the camera's side."""
         m, d = self.model, self.data
-        cam = d.cam_xpos[self._cam]
+        cam = d.cam_xpos[m.camera(CAMERAS["front"]).id]  # the same points whichever cameras render
         bodies, local = [], []
         mesh_geom = mujoco.mjtGeom.mjGEOM_MESH
         for finger, site in (("left_finger", "ee"), ("right_finger", "ee_2")):
@@ -262,14 +289,15 @@ class XarmLiftEnv(gym.Env):
             local.append(d.xmat[b].reshape(3, 3).T @ (best - d.xpos[b]))
         return tuple(bodies), tuple(local)
 
-    def landmarks_camera(self) -> np.ndarray:
-        return geometry.world_to_camera(self.landmarks_world(), self.world_from_camera)
+    def landmarks_camera(self, cam_id: int | None = None) -> np.ndarray:
+        pose = self.world_from_camera if cam_id is None else self.camera_pose(cam_id)
+        return geometry.world_to_camera(self.landmarks_world(), pose)
 
     def landmark_visibility(self, depth: np.ndarray, points_cam: np.ndarray, px: np.ndarray) -> np.ndarray:
         return geometry.landmark_visibility(depth, points_cam, px, VISIBILITY_TOLERANCE_M)
 
     # ---- rendering -----------------------------------------------------------------------------
-    def _render_rgb_depth(self, with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    def _render_rgb_depth(self, with_depth: bool, cam_id: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         if self._renderer is None:
             try:
                 self._renderer = mujoco.Renderer(self.model, self.height, self.width)
@@ -279,7 +307,7 @@ class XarmLiftEnv(gym.Env):
                     "make the env through --env.type=xarm (its --env.mujoco_gl does that)"
                 ) from None
         r = self._renderer
-        r.update_scene(self.data, camera=self._cam)
+        r.update_scene(self.data, camera=self._cam if cam_id is None else cam_id)
         rgb = r.render().copy()
         depth = None
         if with_depth:
@@ -293,21 +321,24 @@ class XarmLiftEnv(gym.Env):
         return self._render_rgb_depth(False)[0]
 
     def _get_obs(self) -> dict[str, np.ndarray]:
-        rgb, depth = self._render_rgb_depth(True)
-        cam_pts = self.landmarks_camera()
-        px = geometry.project(cam_pts, self.intrinsics)
-        obs = {
-            "pixels": rgb,
-            "agent_pos": np.array([*self.eef, self.gripper_angle, *([self.wrist_yaw] if self.control_yaw else [])],
-                                  np.float32),
-            "camera_intrinsics": self.intrinsics.astype(np.float32).ravel(),
-            "camera_extrinsics": self.world_from_camera.astype(np.float32).ravel(),
-            "landmarks_px": px.astype(np.float32).ravel(),
-            "landmarks_visible": self.landmark_visibility(depth, cam_pts, px),
-            "landmarks_3d": cam_pts.astype(np.float32).ravel(),
-        }
-        if self.render_depth:
-            obs["depth"] = depth
+        obs = {"agent_pos": np.array([*self.eef, self.gripper_angle, *([self.wrist_yaw] if self.control_yaw else [])],
+                                     np.float32)}
+        pixels = {}
+        for c, cam_id, k in zip(self.cameras, self._cam_ids, self.intrinsics_of, strict=True):
+            keys = self.obs_keys(c)
+            pixels[c], depth = self._render_rgb_depth(True, cam_id)
+            cam_pts = self.landmarks_camera(cam_id)
+            px = geometry.project(cam_pts, k)
+            obs |= {
+                keys.env(keys.intrinsics): k.astype(np.float32).ravel(),
+                keys.env(keys.extrinsics): self.camera_pose(cam_id).astype(np.float32).ravel(),
+                keys.env(keys.landmarks_px): px.astype(np.float32).ravel(),
+                keys.env(keys.landmarks_visible): self.landmark_visibility(depth, cam_pts, px),
+                keys.env(keys.landmarks_3d): cam_pts.astype(np.float32).ravel(),
+            }
+            if self.render_depth:
+                obs[keys.env(keys.depth)] = depth
+        obs["pixels"] = pixels if len(self.cameras) > 1 else pixels[self.cameras[0]]
         return obs
 
     # ---- gym API -------------------------------------------------------------------------------

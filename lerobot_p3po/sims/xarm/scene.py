@@ -13,6 +13,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from lerobot_p3po.sims.xarm.config import CAMERAS
 from lerobot_p3po.sims.xarm.objects import ObjectShape, SceneError, make_shape
 
 TABLE_TOP_Z = 0.3425 + 0.2  # table0 body z + its half height (lift.xml)
@@ -22,6 +23,10 @@ DEFAULT_CUBE_RGBA = (0.373, 0.678, 0.627, 1.0)  # block_mat in shared.xml
 DEFAULT_CUBE_HALF_SIZE = 0.035
 DEFAULT_TARGET_RGBA = (0.8, 0.45, 0.2, 1.0)  # a terracotta coaster
 TARGET_HALF_THICKNESS = 0.004
+# The `side` camera (config.CAMERAS) looks at the spawn area and the gripper's start from the
+# table's far end (+x) and the robot's right (-y), 50 degrees fovy like camera0.
+SIDE_CAMERA_POS = np.array([1.9, -0.4, 1.0])
+SIDE_CAMERA_TARGET = np.array([1.4, 0.25, 0.71])
 # Colours for distractors when none are given: far in hue from the default cube and from each other.
 DEFAULT_DISTRACTOR_RGBA = [
     (0.85, 0.25, 0.2, 1.0),
@@ -108,9 +113,24 @@ def _set_object_geom(spec: mujoco.MjSpec, shape: ObjectShape) -> None:
     spec.site("object_site").size = [shape.half_length, shape.grasp_half_width, shape.half_height]
 
 
+def _look_at_quat(pos: np.ndarray, target: np.ndarray) -> list[float]:
+    """Quaternion of a MuJoCo camera at `pos` looking at `target` with the world's z up in its image
+    (MuJoCo cameras look along their -z, with y up)."""
+    z = (pos - target) / np.linalg.norm(pos - target)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.stack([x, np.cross(z, x), z], axis=1).ravel())
+    return quat.tolist()
+
+
 def build_model(opts: SceneOptions) -> mujoco.MjModel:
     opts.validate()
     spec = mujoco.MjSpec.from_file(str(assets_dir() / "lift.xml"))
+    # Added after camera0, so camera0 keeps its id; a camera changes no physics.
+    cam = spec.worldbody.add_camera()
+    cam.name, cam.fovy = CAMERAS["side"], 50.0
+    cam.pos, cam.quat = SIDE_CAMERA_POS.tolist(), _look_at_quat(SIDE_CAMERA_POS, SIDE_CAMERA_TARGET)
     spec.material("block_mat").rgba = list(opts.cube_rgba)  # the geom's own rgba is ignored
     _set_object_geom(spec, opts.shape)
     if opts.target_radius is not None:  # static: reset moves it through model.body_pos
