@@ -1,9 +1,14 @@
 """`lerobot-p3po propagate`: one annotation -> keypoint columns on every frame of a dataset (paper §IV-A).
 
-    lerobot-p3po propagate --dataset.repo_id=SRC --dataset.root=SRC_DIR --annotation=ann.json \
-        --output.repo_id=DST --output.root=DST_DIR [--correspondence=classical|dift|dinov2] \
-        [--tracker=classical|cotracker] [--depth=dataset|depth_anything|none] [--frame=camera|world] \
-        [--output.points_only=false] [--push_to_hub=false]
+    lerobot-p3po propagate --dataset.repo_id=SRC [--dataset.root=SRC_DIR] --annotation=ann.json \
+        --output.repo_id=DST [--output.root=DST_DIR] [--correspondence=classical|dift|dinov2] \
+        [--tracker=classical|cotracker] [--depth=dataset|depth_anything|none] [--depth_key=KEY] \
+        [--intrinsics=fx,fy,cx,cy|FILE.json] [--frame=camera|world] [--output.points_only=false] \
+        [--push_to_hub=false]
+
+Without --dataset.root the source is found as LeRobot finds it (dataset/source.py: its local
+folder HF_LEROBOT_HOME/<repo_id>, then its Hub cache; offline with HF_HUB_OFFLINE=1); without
+--output.root the output goes where LeRobot looks for it, HF_LEROBOT_HOME/<output.repo_id>.
 
 Per episode, the KeypointPipeline runs semantic correspondence on the first frame and the online
 tracker on every later frame (as at deployment), then lifts the points to 3D with depth and the
@@ -15,13 +20,22 @@ camera intrinsics. A NEW dataset is written (the source is only read) with
   observation.keypoints_visible  float32 (K,)    1 where the point is visible
 
 their statistics in meta/stats.json, the annotation (`info["p3po_annotation"]`, reference image
-included) and the pipeline settings (`info["p3po_pipeline"]`; names in dataset/columns.py) in the `info` of
-`observation.keypoints`, and a dataset card (README.md). `--output.points_only=true` drops the
-video/image columns for a smaller copy (p3po decodes no video in training either way).
+included), the pipeline settings (`info["p3po_pipeline"]`; names in dataset/columns.py) and the
+camera intrinsics used (`info["camera_intrinsics"]`, also written into the camera feature's info)
+in the `info` of `observation.keypoints`, the annotation files under `p3po/`, and a dataset card
+(README.md). `--output.points_only=true` drops the video/image columns for a smaller copy (p3po
+decodes no video in training either way).
+
+Depth with --depth=dataset: `--depth_key`, else found by convention (dataset/frames.py
+find_depth_key): `<camera>_depth` (LeRobot's robots with a RealSense), `observation.depth` (our
+sims), or the one feature flagged `is_depth_map`. Lifting to 3D needs the camera's intrinsics:
+its feature info's `camera_intrinsics`, or --intrinsics (lerobot_p3po/calibration.py).
 
 Each finished episode is cached under `<output.root>.partial/episodes/`; an interrupted run
 resumes from there when re-run with the same flags, and the final dataset appears at
-`<output.root>` only when complete. The same input gives the same output.
+`<output.root>` only when complete. The same input gives the same output. With --push_to_hub=true
+the finished output is pushed (lerobot_p3po/hub.py); if the push fails, re-running the same command
+finds the finished output (same inputs and flags) and only pushes.
 """
 
 from __future__ import annotations
@@ -36,6 +50,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from lerobot_p3po import calibration, hub
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.correspondence.dift import DIFTOptions
 from lerobot_p3po.correspondence.dinov2 import DINOv2Options
@@ -50,7 +65,8 @@ from lerobot_p3po.dataset.columns import (
     read_info,
     write_column_stats,
 )
-from lerobot_p3po.dataset.frames import episode_frames
+from lerobot_p3po.dataset.frames import episode_frames, find_depth_key
+from lerobot_p3po.dataset.source import locate_dataset
 from lerobot_p3po.depth.depth_anything import DepthAnythingOptions
 from lerobot_p3po.errors import P3POError, parse_flags
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
@@ -64,13 +80,13 @@ PARTIAL_SUFFIX = ".partial"
 @dataclass
 class SourceDatasetConfig:
     repo_id: str = ""  # the source dataset (read only)
-    root: str | None = None  # its local folder
+    root: str | None = None  # its local folder; default: found as LeRobot finds repo_id (cache, Hub)
 
 
 @dataclass
 class OutputDatasetConfig:
     repo_id: str = ""  # the new keypoint dataset
-    root: str | None = None  # where to write it; must not exist
+    root: str | None = None  # where to write it; must not exist; default: HF_LEROBOT_HOME/<repo_id>
     points_only: bool = False  # drop video/image columns (a smaller copy; p3po trains as fast on either)
 
 
@@ -84,13 +100,15 @@ class PropagateConfig:
     depth: str = "dataset"  # dataset (the recorded depth) | depth_anything | none (2D, z = 0)
     frame: str = "camera"  # camera | world (world needs camera_extrinsics)
     camera: str | None = None  # image key; default: the annotation's camera
-    depth_key: str = "observation.depth"  # depth key for --depth=dataset
+    # depth column for --depth=dataset; default: <camera>_depth, observation.depth, or the is_depth_map one
+    depth_key: str | None = None
+    intrinsics: str | None = None  # fx,fy,cx,cy (the camera used) or a JSON file {camera key: 3x3 K}
     depth_window: int = 2  # lifting reads the median valid depth in a (2w+1)^2 window
     dift: DIFTOptions = field(default_factory=DIFTOptions)
     dinov2: DINOv2Options = field(default_factory=DINOv2Options)
     depth_anything: DepthAnythingOptions = field(default_factory=DepthAnythingOptions)
     cotracker: CoTrackerOptions = field(default_factory=CoTrackerOptions)
-    push_to_hub: bool = False  # upload the result with LeRobot's own push_to_hub
+    push_to_hub: bool = False  # upload the result with LeRobot's own push_to_hub (to --output.repo_id)
     private: bool = False  # with --push_to_hub: a private Hub repo
 
 
@@ -107,18 +125,41 @@ def pipeline_settings(cfg: PropagateConfig) -> PipelineSettings:
     ).validate()
 
 
-def check_inputs(cfg: PropagateConfig) -> tuple[Path, Path, dict, Annotation, PipelineSettings, str]:
-    if not cfg.dataset.root:
-        raise P3POError("pass --dataset.root=SRC_DIR (the dataset to propagate the points onto)")
-    if not cfg.output.root:
-        raise P3POError("pass --output.root=DST_DIR (a new folder for the keypoint dataset)")
+@dataclass
+class Inputs:
+    """Everything propagate reads, checked before anything is written."""
+
+    src: Path
+    dst: Path
+    info: dict  # the source's meta/info.json
+    ann: Annotation
+    settings: PipelineSettings
+    camera: str
+    depth_key: str | None  # with --depth=dataset
+    intrinsics: dict[str, np.ndarray]  # per camera key (the propagated one, and any --intrinsics names)
+    intrinsics_source: str  # '--intrinsics', 'dataset info' or ''
+    extrinsics: np.ndarray | None
+
+
+def output_root(cfg: PropagateConfig) -> Path:
+    if cfg.output.root:
+        return Path(cfg.output.root).expanduser().resolve()
+    if not cfg.output.repo_id:
+        raise P3POError("pass --output.repo_id=USER/NAME (and optionally --output.root=DST_DIR) for the new dataset")
+    from lerobot.utils import constants
+
+    return (Path(constants.HF_LEROBOT_HOME) / cfg.output.repo_id).resolve()  # where LeRobot will look for it
+
+
+def check_inputs(cfg: PropagateConfig, dst_may_exist: bool = False) -> Inputs:
     if not cfg.annotation:
         raise P3POError("pass --annotation=FILE (made with `lerobot-p3po annotate`)")
-    src, dst = Path(cfg.dataset.root).resolve(), Path(cfg.output.root).resolve()
+    src = locate_dataset(cfg.dataset.repo_id, cfg.dataset.root).resolve()
+    dst = output_root(cfg)
     info = read_info(src, "check --dataset.root")
     if dst == src or src in dst.parents:
         raise P3POError(f"--output.root={dst} is inside the source dataset: write the keypoints elsewhere")
-    if dst.exists():
+    if dst.exists() and not dst_may_exist:
         raise P3POError(f"{dst} already exists: choose another --output.root or delete it")
     settings = pipeline_settings(cfg)
     ann = Annotation.load(cfg.annotation)
@@ -132,33 +173,36 @@ def check_inputs(cfg: PropagateConfig) -> tuple[Path, Path, dict, Annotation, Pi
     shape = feats[camera]["shape"]
     ann.check_image_size(shape[0], shape[1], what=f"the dataset's {camera}")
     cam_info = feats[camera].get("info") or {}
-    if settings.depth == "dataset" and cfg.depth_key not in feats:
+    depth_key = find_depth_key(feats, camera, cfg.depth_key) if settings.depth == "dataset" else None
+    intrinsics, source = calibration.resolve_intrinsics(feats, camera, cfg.intrinsics)
+    if settings.depth != "none" and camera not in intrinsics:
         raise P3POError(
-            f"--depth=dataset but the dataset has no depth column '{cfg.depth_key}': "
-            "use --depth=depth_anything or --depth=none (or --depth_key=KEY)"
+            f"lifting to 3D needs {camera}'s intrinsics and its info has no 'camera_intrinsics': pass "
+            "--intrinsics=fx,fy,cx,cy (or a JSON file of 3x3 matrices per camera), or use --depth=none (2D points)"
         )
-    if settings.depth != "none" and "camera_intrinsics" not in cam_info:
-        raise P3POError(
-            f"lifting to 3D needs camera intrinsics, but {camera}'s info has no 'camera_intrinsics': "
-            "add them to the feature's info or use --depth=none"
-        )
+    extrinsics = None
     if settings.frame == "world":
         if "camera_extrinsics" not in cam_info:
             raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
-        r = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4)[:3, :3]
+        extrinsics = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4)
+        r = extrinsics[:3, :3]
         if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
             raise P3POError(
                 f"{camera}'s camera_extrinsics is not a rigid world_from_camera transform (rotation "
                 f"{r.round(3).tolist()}): fix the recording's calibration or use --frame=camera"
             )
-    return src, dst, info, ann, settings, camera
+    if cfg.push_to_hub:
+        hub.check_repo_id(cfg.output.repo_id, "--output.repo_id")  # before hours of propagation, not after
+    return Inputs(src, dst, info, ann, settings, camera, depth_key, intrinsics, source, extrinsics)
 
 
-def run_key(ann: Annotation, settings: PipelineSettings, camera: str, src_info: dict) -> str:
-    """What must match for cached episodes to be reused."""
+def run_key(inp: Inputs) -> str:
+    """What must match for cached episodes (or a finished output) to be reused."""
     blob = json.dumps(
-        {"annotation": ann.to_dict(with_image=True) | {"created": ""}, "settings": asdict(settings),
-         "camera": camera, "frames": src_info.get("total_frames"), "episodes": src_info.get("total_episodes")},
+        {"annotation": inp.ann.to_dict(with_image=True) | {"created": ""}, "settings": asdict(inp.settings),
+         "camera": inp.camera, "depth_key": inp.depth_key,
+         "intrinsics": {c: k.tolist() for c, k in sorted(inp.intrinsics.items())},
+         "frames": inp.info.get("total_frames"), "episodes": inp.info.get("total_episodes")},
         sort_keys=True,
     )
     return hashlib.sha256(blob.encode()).hexdigest()
@@ -177,10 +221,14 @@ def propagate_episode(pipe: KeypointPipeline, rgb, depth, intrinsics, extrinsics
             "visible": np.stack(vis).astype(np.float32)}
 
 
-def write_card(root: Path, cfg: PropagateConfig, ann: Annotation, settings: PipelineSettings, info: dict,
-               src_repo: str) -> None:
+def write_card(root: Path, cfg: PropagateConfig, inp: Inputs, info: dict, src_repo: str) -> None:
+    """README.md of the output; `lerobot_p3po.hub.push` makes it the Hub card's description."""
+    ann, settings = inp.ann, inp.settings
     labels = ", ".join(f"`{lab}`" for lab in ann.labels)
     unit = f"metres in the {settings.frame} frame" if settings.depth != "none" else "pixels, z = 0"
+    images = "\n".join(f"![annotation ({p.stem})](p3po/{p.name})" for p in sorted((root / "p3po").glob("*.png")))
+    k = inp.intrinsics.get(inp.camera)
+    calib = (f"`{np.round(k, 3).tolist()}` (from {inp.intrinsics_source})" if k is not None else "none (2D points)")
     text = f"""---
 license: apache-2.0
 task_categories:
@@ -198,7 +246,8 @@ configs:
 
 Keypoint-augmented copy of `{src_repo}` made by `lerobot-p3po propagate` (P3-PO, "Prescriptive
 Point Priors for Robot Policies"): {ann.num_points} points ({labels}) clicked once on episode
-{ann.episode}, frame {ann.frame} of `{ann.source_repo_id or src_repo}`, propagated to every frame.
+{ann.episode}, frame {ann.frame} of `{ann.source_repo_id or src_repo}` (camera `{inp.camera}`), propagated
+to every frame.
 
 | column | shape | content |
 |---|---|---|
@@ -206,10 +255,26 @@ Point Priors for Robot Policies"): {ann.num_points} points ({labels}) clicked on
 | `{KEYPOINTS_2D}` | ({2 * ann.num_points},) | pixels (u, v), OpenCV convention |
 | `{KEYPOINTS_VISIBLE}` | ({ann.num_points},) | 1 = visible, 0 = occluded or lost |
 
+## Annotation
+
+{images}
+
+The annotation file is `p3po/annotation.json` (the reference image beside it); the same annotation,
+image included (PNG base64), is in `meta/info.json` under
+`features["{KEYPOINTS}"]["info"]["{INFO_ANNOTATION}"]`.
+
+## Pipeline
+
 - correspondence: `{settings.correspondence}`, tracking: `{settings.tracker}` (online, one frame per
-  step), depth: `{settings.depth}`, frame: `{settings.frame}`.
-- The annotation (with its reference image, PNG base64) is in `meta/info.json` under
-  `features["{KEYPOINTS}"]["info"]["{INFO_ANNOTATION}"]`, the pipeline settings under `["{INFO_PIPELINE}"]`.
+  step), depth: `{settings.depth}`{f" (column `{inp.depth_key}`)" if inp.depth_key else ""}, frame: `{settings.frame}`.
+- camera intrinsics of `{inp.camera}`: {calib}; in `meta/info.json` under
+  `features["{KEYPOINTS}"]["info"]["camera_intrinsics"]`.
+- all settings (`features["{KEYPOINTS}"]["info"]["{INFO_PIPELINE}"]`):
+
+```json
+{json.dumps(asdict(settings), indent=2, sort_keys=True)}
+```
+
 - {"Points only: video/image columns of the source were dropped." if cfg.output.points_only else
    "All columns of the source are kept."}
 - {info.get("total_episodes")} episodes, {info.get("total_frames")} frames, {info.get("fps")} fps.
@@ -219,16 +284,39 @@ Train a point policy: `lerobot-train --dataset.repo_id={cfg.output.repo_id} --po
     (root / "README.md").write_text(text)
 
 
+def record_calibration(root: Path, inp: Inputs) -> None:
+    """Intrinsics given by --intrinsics go into the output's camera features' info (where our sims
+    write them), so the output carries its calibration to whoever reads it next."""
+    if inp.intrinsics_source != "--intrinsics" and set(inp.intrinsics) <= {inp.camera}:
+        return
+    path = root / "meta" / "info.json"
+    out = json.loads(path.read_text())
+    for cam, k in inp.intrinsics.items():
+        info = out["features"].get(cam, {}).get("info")
+        if cam in out["features"] and calibration.INFO_KEY not in (info or {}):
+            out["features"][cam]["info"] = (info or {}) | {calibration.INFO_KEY: k.round(6).tolist()}
+    path.write_text(json.dumps(out, indent=4))
+
+
 def propagate(cfg: PropagateConfig) -> Path:
     from lerobot.datasets.dataset_tools import modify_features
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    src, dst, info, ann, settings, camera = check_inputs(cfg)
+    inp = check_inputs(cfg, dst_may_exist=cfg.push_to_hub)
+    src, dst, info, ann, settings, camera = inp.src, inp.dst, inp.info, inp.ann, inp.settings, inp.camera
+    key = run_key(inp)
+    if dst.exists():  # only with --push_to_hub: a finished run whose push failed is pushed again
+        done = dst / "p3po" / "run_key.txt"
+        if not done.is_file() or done.read_text().strip() != key:
+            raise P3POError(f"{dst} already exists and was made from other inputs or flags: choose another "
+                            "--output.root or delete it")
+        print(f"{dst} is already propagated with these inputs and flags: pushing it")
+        hub.push(dst, cfg.output.repo_id, cfg.private)
+        return dst
     # The backends load (and fail, e.g. a deep model without weights) before anything is written.
     pipe = KeypointPipeline(ann, settings)
     partial = dst.with_name(dst.name + PARTIAL_SUFFIX)
     cache = partial / "episodes"
-    key = run_key(ann, settings, camera, info)
     key_file = partial / "run_key.txt"
     if partial.exists():
         if not key_file.is_file() or key_file.read_text().strip() != key:
@@ -242,18 +330,15 @@ def propagate(cfg: PropagateConfig) -> Path:
 
     src_repo = cfg.dataset.repo_id or f"local/{src.name}"
     ds = LeRobotDataset(src_repo, root=src)
-    cam_info = info["features"][camera].get("info") or {}
-    k = np.asarray(cam_info["camera_intrinsics"], np.float64).reshape(3, 3) if "camera_intrinsics" in cam_info else None
-    t = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4) if "camera_extrinsics" in cam_info else None
-    depth_key = cfg.depth_key if settings.depth == "dataset" else None
+    k = inp.intrinsics.get(camera)
 
     episodes = list(range(ds.meta.total_episodes))
     for ep in tqdm(episodes, desc="propagating", unit="ep"):
         out = cache / f"episode_{ep:06d}.npz"
         if out.is_file():
             continue
-        rgb, depth = episode_frames(ds, ep, camera, depth_key)
-        res = propagate_episode(pipe, rgb, depth, k, t)
+        rgb, depth = episode_frames(ds, ep, camera, inp.depth_key)
+        res = propagate_episode(pipe, rgb, depth, k, inp.extrinsics)
         tmp = out.with_name(out.stem + ".tmp.npz")
         np.savez(tmp, **res)
         tmp.replace(out)
@@ -269,6 +354,9 @@ def propagate(cfg: PropagateConfig) -> Path:
     cols = {name: np.stack([per_ep[e][name][f] for e, f in zip(eps, frames, strict=True)])
             for name in ("keypoints", "keypoints_2d", "visible")}
     feats = keypoint_features(ann, settings, camera)
+    if k is not None:  # what deployment needs to lift points the same way
+        feats[KEYPOINTS]["info"] |= {calibration.INFO_KEY: k.round(6).tolist(),
+                                     "intrinsics_source": inp.intrinsics_source}
     values = {KEYPOINTS: cols["keypoints"].reshape(len(eps), -1),
               KEYPOINTS_2D: cols["keypoints_2d"].reshape(len(eps), -1),
               KEYPOINTS_VISIBLE: cols["visible"].reshape(len(eps), -1)}
@@ -283,13 +371,16 @@ def propagate(cfg: PropagateConfig) -> Path:
     del new
 
     write_column_stats(assembled, values, feats, eps)
-    write_card(assembled, cfg, ann, settings, json.loads((assembled / "meta" / "info.json").read_text()), src_repo)
+    record_calibration(assembled, inp)
+    ann.save(assembled / "p3po" / "annotation.json")  # a copy: the user's file is not rewritten
+    write_card(assembled, cfg, inp, json.loads((assembled / "meta" / "info.json").read_text()), src_repo)
+    (assembled / "p3po" / "run_key.txt").write_text(key + "\n")  # a finished output, for a re-run's push
+    dst.parent.mkdir(parents=True, exist_ok=True)
     assembled.rename(dst)
     shutil.rmtree(partial)
     print(f"propagated {ann.num_points} points over {len(episodes)} episodes -> {dst}")
     if cfg.push_to_hub:
-        out_ds = LeRobotDataset(cfg.output.repo_id, root=dst)
-        out_ds.push_to_hub(private=cfg.private, tags=["p3po", "keypoints"])
+        hub.push(dst, cfg.output.repo_id, cfg.private)
     return dst
 
 

@@ -110,3 +110,40 @@ def episode_frames(ds, episode: int, camera: str, depth_key: str | None = None,
         if unit == "mm" or ds.depth_output_unit == "mm":
             d = d / 1000.0
     return rgb, d.reshape(len(rgb), *rgb.shape[1:3]).astype(np.float32)
+
+
+def _is_depth_map(feat: dict) -> bool:
+    info = feat.get("info") or {}
+    return bool(info.get("is_depth_map") or info.get("video.is_depth_map"))
+
+
+def find_depth_key(features: dict, camera: str, given: str | None = None) -> str:
+    """The depth column for `camera`: `given` (--depth_key), else by convention, in this order:
+    `<camera>_depth` (LeRobot's robots name a RealSense's depth stream so), `observation.depth` (our
+    sims), the one feature flagged `is_depth_map` (LeRobot's flag for native depth maps)."""
+    from lerobot_p3po.errors import P3POError
+
+    shape = list(features[camera]["shape"][:2])
+    if given:
+        if given not in features:
+            raise P3POError(f"--depth_key={given} is not a column of the dataset: pass one of "
+                            f"{', '.join(k for k, f in features.items() if _is_depth_map(f)) or '(no depth maps)'}")
+        key = given
+    else:
+        flagged = [k for k, f in features.items() if _is_depth_map(f)]
+        named = [k for k in (f"{camera}_depth", "observation.depth") if k in features]
+        if named:
+            key = named[0]
+        elif len(flagged) == 1:
+            key = flagged[0]
+        elif flagged:
+            raise P3POError(f"the dataset has several depth maps ({', '.join(flagged)}): pass --depth_key= the one "
+                            f"aligned with {camera}")
+        else:
+            raise P3POError(f"--depth=dataset but the dataset has no depth column (no {camera}_depth, "
+                            "observation.depth or is_depth_map feature): use --depth=depth_anything or "
+                            "--depth=none (or --depth_key=KEY)")
+    if list(features[key]["shape"][:2]) != shape:
+        raise P3POError(f"the depth {key} is {features[key]['shape'][1]}x{features[key]['shape'][0]} but {camera} is "
+                        f"{shape[1]}x{shape[0]}: pass --depth_key= a depth map of the camera's size")
+    return key

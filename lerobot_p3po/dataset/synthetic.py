@@ -5,8 +5,8 @@ with LeRobot's own writer: the test and benchmark stand-in for a real-robot data
   observation.state, action                             float32 (6,) named like SO-101's joints
   30 fps; no depth, no camera_intrinsics (what a plain SO-101 recording has)
 
-Each camera sees three coloured objects (a disc, a square and a triangle) that glide over a
-textured table: the points clicked on them move from frame to frame, so tracking has something to
+Each camera sees three coloured objects (a disc, a square and a triangle, each with a light mark)
+that glide over a textured table: the points clicked on them move from frame to frame, so tracking has something to
 follow. Rendering is a few cv2 calls per frame (no sim, no GPU).
 """
 
@@ -69,6 +69,7 @@ def render(episode: int, t: int, camera: int, table: np.ndarray) -> np.ndarray:
         else:
             tri = np.array([[x, y - r], [x - r, y + r], [x + r, y + r]], np.int32)
             cv2.fillPoly(img, [tri], colour, cv2.LINE_AA)
+            cv2.circle(img, (round(x), round(y + 10 * scale)), r // 4, (245, 245, 245), -1, cv2.LINE_AA)
     return img
 
 
