@@ -93,11 +93,11 @@ class Command:
 
 
 @contextlib.contextmanager
-def annotate_page(dataset: Path, out: Path):
+def annotate_page(dataset: Path, out: Path, repo: str = REPO):
     """The command annotating frame 1 into `out`, and a headless Chromium on its page, laid out;
     yields (command, page, the page's JavaScript errors)."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (no browser download needed)")
-    cmd = Command([f"--dataset.repo_id={REPO}", f"--dataset.root={dataset}", "--frame=1", f"--output={out}",
+    cmd = Command([f"--dataset.repo_id={repo}", f"--dataset.root={dataset}", "--frame=1", f"--output={out}",
                    "--open_browser=false", "--timeout_s=300"])
     try:
         url = cmd.wait_for(r"open (http://127\.0\.0\.1:\d+/)").group(1)
@@ -273,3 +273,90 @@ def test_object_groups(dataset, tmp_path):
     assert saved["object_ids"] == [0, 1, 2, 2, 1]  # renumbered 0..G-1 in order of first appearance
     assert saved["labels"] == ["p0", "p1", "p2", "p3", "p4"]
     print(f"screenshot in {tmp_path}")
+
+
+SIDE_H, SIDE_W = 120, 160  # the second camera has its own size
+
+
+def side_picture() -> np.ndarray:
+    img = np.full((SIDE_H, SIDE_W, 3), 90, np.uint8)
+    cv2.rectangle(img, (30, 40), (70, 80), (60, 60, 230), -1)
+    return img
+
+
+@pytest.fixture(scope="module")
+def two_camera_dataset(tmp_path_factory) -> Path:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("browser2") / "ds"
+    names = ["height", "width", "channels"]
+    feats = {"observation.images.front": {"dtype": "image", "shape": (H, W, 3), "names": names},
+             "observation.images.side": {"dtype": "image", "shape": (SIDE_H, SIDE_W, 3), "names": names}}
+    ds = LeRobotDataset.create(REPO + "2", fps=10, features=feats, root=root, use_videos=False)
+    for f in range(2):
+        blank = f == 0
+        ds.add_frame({"observation.images.front": np.zeros((H, W, 3), np.uint8) if blank else picture(),
+                      "observation.images.side": np.zeros((SIDE_H, SIDE_W, 3), np.uint8) if blank else side_picture(),
+                      "task": "t"})
+    ds.save_episode()
+    ds.finalize()
+    return root
+
+
+def test_switching_camera(two_camera_dataset, tmp_path):
+    """Two cameras: the menu (and C) switches the image; each camera's points are drawn and hit on its
+    own image only; a row of the other camera shows its camera; Save writes both cameras' points."""
+    from lerobot_p3po.annotation import Annotation
+
+    out = tmp_path / "two.json"
+    with annotate_page(two_camera_dataset, out, REPO + "2") as (cmd, page, errors):
+        assert page.locator("#camera-pick").is_visible()
+        assert page.locator("#camera option").all_inner_texts() == ["observation.images.front",
+                                                                     "observation.images.side"]
+
+        def click(x: float, y: float) -> None:
+            box, n = page.locator("#frame").bounding_box(), page.locator("#points li").count()
+            s = box["width"] / page.evaluate("document.getElementById('frame').naturalWidth")
+            page.mouse.click(box["x"] + (x + 0.5) * s, box["y"] + (y + 0.5) * s)
+            page.wait_for_function(f"document.getElementById('count').textContent === '{n + 1}'")
+
+        def shown(width: int) -> None:  # wait until that camera's frame is loaded and laid out
+            page.wait_for_function(f"document.getElementById('frame').naturalWidth === {width} && "
+                                   f"document.getElementById('overlay').getAttribute('viewBox').endsWith('{width} "
+                                   f"{H if width == W else SIDE_H}')")
+
+        marks = page.locator("#overlay g.mark")
+        click(95, 55)
+        click(125, 85)
+        assert marks.count() == 2
+        page.select_option("#camera", "1")  # the side camera
+        shown(SIDE_W)
+        assert marks.count() == 0  # the front camera's points are not drawn on the side image
+        click(35, 45)
+        assert marks.count() == 1
+        assert page.locator("#points li .cam").all_inner_texts() == ["front", "front", "side"]
+        page.keyboard.press("c")  # back to the front camera
+        shown(W)
+        assert marks.count() == 2
+        page.locator("#points li").nth(2).dispatch_event("pointerdown")  # a side row: its image comes up
+        shown(SIDE_W)
+        assert page.locator("#camera").input_value() == "1"
+        page.locator("#points li").nth(2).locator("input").fill("p0")  # p0 again, but on another camera: fine
+        page.screenshot(path=str(tmp_path / "annotate_two_cameras.png"))
+        page.click("#save")
+        page.wait_for_function("document.getElementById('status').classList.contains('ok')")
+        cmd.wait_for(r"wrote .*two\.json .*front/p0.*side/p0", timeout=30)
+        assert cmd.proc.wait(timeout=30) == 0
+    assert not errors, errors
+
+    saved = json.loads(out.read_text())
+    assert saved["version"] == 2 and saved["camera"] == "observation.images.front"
+    assert saved["cameras"] == ["observation.images.front"] * 2 + ["observation.images.side"]
+    assert saved["image_sizes"] == {"observation.images.side": [SIDE_H, SIDE_W]}
+    assert saved["labels"] == ["p0", "p1", "p0"] and saved["object_ids"] is None
+    np.testing.assert_allclose(saved["points"], [[95, 55], [125, 85], [35, 45]], atol=0.5)
+    ann = Annotation.load(out)
+    np.testing.assert_array_equal(ann.image, picture())
+    np.testing.assert_array_equal(ann.images["observation.images.side"], side_picture())
+    side = ann.for_camera("observation.images.side")
+    assert side.labels == ["p0"] and side.image_size == [SIDE_H, SIDE_W] and side.image.shape == (SIDE_H, SIDE_W, 3)

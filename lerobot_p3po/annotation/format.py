@@ -154,8 +154,13 @@ class Annotation:
             raise AnnotationError(
                 f"{self.num_points} points but {len(self.labels)} labels: give one label per point"
             )
-        if len(set(self.labels)) != len(self.labels):
-            raise AnnotationError(f"labels must be unique, got {self.labels}: rename the duplicates")
+        if self.cameras is not None:
+            self._validate_cameras()
+            if set(self.cameras) == {self.camera}:
+                self.cameras = None  # one camera after all: written as version 1
+        named = list(zip(self.point_cameras, self.labels, strict=True))  # a label may recur on another camera
+        if len(set(named)) != len(named):
+            raise AnnotationError(f"labels must be unique on each camera, got {self.labels}: rename the duplicates")
         ids = self.object_ids
         if ids is not None:
             if not isinstance(ids, list) or not all(type(o) is int and o >= 0 for o in ids):  # no bools/floats
@@ -165,10 +170,6 @@ class Annotation:
                 raise AnnotationError(
                     f"{self.num_points} points but {len(ids)} object_ids: give one object id per point"
                 )
-        if self.cameras is not None:
-            self._validate_cameras()
-            if set(self.cameras) == {self.camera}:
-                self.cameras = None  # one camera after all: written as version 1
         cams = np.asarray(self.point_cameras)
         hw = np.asarray([self.size_of(c) for c in cams], np.float32).reshape(-1, 2)
         outside = (pts[:, 0] < 0) | (pts[:, 0] > hw[:, 1] - 1) | (pts[:, 1] < 0) | (pts[:, 1] > hw[:, 0] - 1)

@@ -4,7 +4,10 @@
         [--episode=0 --frame=0 --camera=observation.image] --output=annotation.json
 
 reads that frame and serves a page on 127.0.0.1 (the URL is printed; a browser opens when one
-can): click adds a point, drag moves it, Delete removes the selected one, labels are editable,
+can). When the dataset has several colour cameras the page offers them all (`--camera` first;
+`--cameras='[a,b]'` offers those): its camera menu (or C) switches the image, each camera's points
+are drawn on its own image, and Save writes every camera's points in one annotation. Click adds a
+point, drag moves it, Delete removes the selected one, labels are editable,
 N starts a new object (a point joins the previous point's object; each row's menu moves it), Ctrl+Z
 undoes, Save validates and writes the annotation, and the command exits. Points on one object are
 tracked together, points on different objects apart; with one object only, the annotation leaves
@@ -15,6 +18,8 @@ Without a person:
         [--object_ids='[0, 0, 1]']                            and which object each lies on
     --from_landmarks=object_top_center,left_fingertip         (sim) the ground-truth projections of
                                                               the frame's observation.landmarks_px
+    --cameras='[front, front, side]'                          with either: the camera of each point
+                                                              (keys, or names of observation.images.*)
 
 Points are in the frame's own pixels, OpenCV convention: pixel centres at integer coordinates.
 The annotation JSON records the source (repo_id, episode, frame, camera) and the reference
@@ -41,11 +46,10 @@ import cv2
 import numpy as np
 
 from lerobot_p3po.annotation.format import Annotation, AnnotationError, renumber_objects
+from lerobot_p3po.cameras import OBS_IMAGES, keys_of
 from lerobot_p3po.errors import P3POError, parse_flags
 
 log = logging.getLogger("lerobot_p3po.annotation.page")
-LANDMARKS_KEY = "observation.landmarks_px"
-VISIBLE_KEY = "observation.landmarks_visible"
 WEB_FILES = {  # what the page server may send: name -> content type
     "annotate.html": "text/html; charset=utf-8",
     "annotate.js": "text/javascript; charset=utf-8",
@@ -66,7 +70,11 @@ class AnnotateConfig:
     dataset: DatasetSourceConfig = field(default_factory=DatasetSourceConfig)
     episode: int = 0  # episode index of the reference demonstration
     frame: int = 0  # frame index inside that episode
-    camera: str = "observation.image"  # which camera key to annotate
+    camera: str | None = None  # the camera key to annotate (the page's first); None: observation.image, else
+    # the dataset's first colour camera
+    # With --points / --from_landmarks: the camera of each point (JSON list of keys or camera names);
+    # on the page: the cameras it offers (default: every colour camera of the dataset, --camera first).
+    cameras: str | None = None
     output: str = "annotation.json"  # the annotation file; the reference PNG is written beside it
     points: str | None = None  # JSON [[x, y], ...]: write the annotation without the page
     labels: str | None = None  # JSON list or comma-separated names, one per point (default p0, p1, ...)
@@ -90,6 +98,7 @@ class Frame:
     camera: str
     row: dict  # the frame's non-visual columns (numpy), e.g. observation.landmarks_px
     features: dict  # the dataset's feature descriptions
+    colour_cameras: list[str] = field(default_factory=list)  # the dataset's colour camera keys
 
 
 def resolve_root(repo_id: str, root: str | None) -> Path:
@@ -103,8 +112,8 @@ def resolve_root(repo_id: str, root: str | None) -> Path:
     return Path(HF_LEROBOT_HOME) / repo_id
 
 
-def read_frame(repo_id: str, root: str | None, episode: int, frame: int, camera: str) -> Frame:
-    """Decode one camera of one frame of a LeRobotDataset v3 on disk (offline)."""
+def dataset_meta(repo_id: str, root: str | None):
+    """(folder, LeRobotDatasetMetadata) of a dataset on disk (offline); one-line errors when there is none."""
     if not repo_id:
         raise P3POError("no dataset given: pass --dataset.repo_id=... and --dataset.root=DIR")
     path = resolve_root(repo_id, root)
@@ -114,15 +123,26 @@ def read_frame(repo_id: str, root: str | None, episode: int, frame: int, camera:
             "--dataset.root, or record one with `lerobot-p3po record`"
         )
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a dataset on disk needs no Hub
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
-    meta = LeRobotDatasetMetadata(repo_id, root=path)
+    return path, LeRobotDatasetMetadata(repo_id, root=path)
+
+
+def colour_cameras(meta) -> list[str]:
+    return [k for k in meta.camera_keys if k not in meta.depth_keys]
+
+
+def read_frame(repo_id: str, root: str | None, episode: int, frame: int, camera: str) -> Frame:
+    """Decode one camera of one frame of a LeRobotDataset v3 on disk (offline)."""
+    path, meta = dataset_meta(repo_id, root)
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
     if not 0 <= episode < meta.total_episodes:
         raise P3POError(
             f"episode {episode} is out of range: {repo_id} has {meta.total_episodes} episodes "
             f"(0..{meta.total_episodes - 1})"
         )
-    colour_cams = [k for k in meta.camera_keys if k not in meta.depth_keys]
+    colour_cams = colour_cameras(meta)
     if camera not in meta.camera_keys:
         raise P3POError(
             f"camera '{camera}' is not in {repo_id}: pass --camera= one of {', '.join(colour_cams) or '(none)'}"
@@ -147,7 +167,30 @@ def read_frame(repo_id: str, root: str | None, episode: int, frame: int, camera:
     from lerobot_p3po.dataset.frames import episode_frames
 
     image = episode_frames(ds, episode, camera, frames=[frame])[0][0]  # this camera, this frame only
-    return Frame(image, repo_id, episode, frame, camera, row, dict(meta.features))
+    return Frame(image, repo_id, episode, frame, camera, row, dict(meta.features), colour_cams)
+
+
+def read_frames(repo_id: str, root: str | None, episode: int, frame: int, cameras: list[str]) -> dict[str, Frame]:
+    """The same frame from each camera, keyed by camera (in the order given)."""
+    return {c: read_frame(repo_id, root, episode, frame, c) for c in dict.fromkeys(cameras)}
+
+
+def parse_cameras(text: str, available: list[str]) -> list[str]:
+    """--cameras: camera keys or names (`front` for observation.images.front), each one of `available`."""
+    text = text.strip()
+    try:
+        names = literal(text) if text.startswith("[") else [s.strip() for s in text.split(",")]
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        names = None
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) and n.strip() for n in names):
+        raise P3POError(f"--cameras must be a list of camera keys like '[observation.images.front]', got {text!r}")
+    keys = []
+    for n in (n.strip() for n in names):
+        key = n if n in available else OBS_IMAGES + n
+        if key not in available:
+            raise P3POError(f"camera '{n}' is not in the dataset: use one of {', '.join(available) or '(none)'}")
+        keys.append(key)
+    return keys
 
 
 # ---- the three ways to get points -----------------------------------------------------------------
@@ -202,15 +245,38 @@ def default_labels(n: int) -> list[str]:
     return [f"p{i}" for i in range(n)]
 
 
-def landmark_points(frame: Frame, names_text: str) -> tuple[list[list[float]], list[str], list[int] | None]:
+def landmark_points(frame: Frame, names_text: str, cameras: list[str] | None = None
+                    ) -> tuple[list[list[float]], list[str], list[int] | None]:
     """The ground-truth projections of the named landmarks in this frame (a perfect click), their
     names, and which object each belongs to (the recorder's `landmark_objects`, when it wrote them:
-    points on one object are tracked together, points on different objects apart)."""
-    feat = frame.features.get(LANDMARKS_KEY)
-    if feat is None or LANDMARKS_KEY not in frame.row:
+    points on one object are tracked together, points on different objects apart). `cameras`: the
+    camera of each landmark (its own landmark columns, lerobot_p3po.cameras); None: `frame.camera`."""
+    wanted = [s.strip() for s in names_text.split(",") if s.strip()]
+    if not wanted:
+        return _camera_landmarks(frame, names_text, frame.camera)  # says which names there are
+    if cameras is not None and len(cameras) != len(wanted):
+        raise P3POError(f"--cameras has {len(cameras)} cameras but --from_landmarks names {len(wanted)} landmarks: "
+                        "give one camera per landmark")
+    cams = cameras or [frame.camera] * len(wanted)
+    points, owners = [None] * len(wanted), [None] * len(wanted)
+    for c in dict.fromkeys(cams):  # each camera's landmarks from its own columns
+        idx = [i for i, x in enumerate(cams) if x == c]
+        pts, _, ids = _camera_landmarks(frame, ",".join(wanted[i] for i in idx), c)
+        for j, i in enumerate(idx):
+            points[i], owners[i] = pts[j], None if ids is None else (c, ids[j])
+    # An object seen by two cameras is two objects: each camera's points are tracked on its own stream.
+    object_ids = None if None in owners else renumber_objects(owners)
+    return points, wanted, object_ids
+
+
+def _camera_landmarks(frame: Frame, names_text: str, camera: str):
+    keys = keys_of(camera)
+    landmarks_key, visible_key = keys.landmarks_px, keys.landmarks_visible
+    feat = frame.features.get(landmarks_key)
+    if feat is None or landmarks_key not in frame.row:
         raise P3POError(
-            f"{frame.repo_id} has no {LANDMARKS_KEY} column: --from_landmarks needs a sim dataset "
-            "(lerobot-p3po record); click the points instead"
+            f"{frame.repo_id} has no {landmarks_key} column: --from_landmarks needs a sim dataset "
+            "(lerobot-p3po record) with that camera; click the points instead"
         )
     cols = feat.get("names")
     if isinstance(cols, dict):  # {"axes": [...]} style
@@ -225,11 +291,11 @@ def landmark_points(frame: Frame, names_text: str) -> tuple[list[list[float]], l
         raise P3POError(f"unknown landmark(s) {', '.join(unknown)}: choose from {', '.join(available)}")
     if len(set(wanted)) != len(wanted):
         raise P3POError(f"--from_landmarks names a landmark twice ({names_text}): name each once")
-    values = np.asarray(frame.row[LANDMARKS_KEY], dtype=np.float64).ravel()
+    values = np.asarray(frame.row[landmarks_key], dtype=np.float64).ravel()
     points = [[float(values[cols.index(f"{n}.u")]), float(values[cols.index(f"{n}.v")])] for n in wanted]
-    vis_names = (frame.features.get(VISIBLE_KEY) or {}).get("names") or []
-    if VISIBLE_KEY in frame.row and isinstance(vis_names, list):
-        vis = np.asarray(frame.row[VISIBLE_KEY]).ravel()
+    vis_names = (frame.features.get(visible_key) or {}).get("names") or []
+    if visible_key in frame.row and isinstance(vis_names, list):
+        vis = np.asarray(frame.row[visible_key]).ravel()
         hidden = [n for n in wanted if n in vis_names and vis[vis_names.index(n)] < 0.5]
         if hidden:
             log.warning("landmark(s) %s are occluded in frame %d: a person could not click them", hidden, frame.frame)
@@ -240,20 +306,32 @@ def landmark_points(frame: Frame, names_text: str) -> tuple[list[list[float]], l
     return points, wanted, object_ids
 
 
-def build_annotation(frame: Frame, points: list[list[float]], labels: list[str],
-                     landmarks: list[str] | None = None, object_ids: list[int] | None = None) -> Annotation:
-    h, w = frame.image.shape[:2]
+def build_annotation(frame: Frame | dict[str, Frame], points: list[list[float]], labels: list[str],
+                     landmarks: list[str] | None = None, object_ids: list[int] | None = None,
+                     cameras: list[str] | None = None) -> Annotation:
+    """The annotation of `points` on `frame`, or on several cameras' frames ({camera: Frame}, with
+    `cameras` the camera of each point)."""
+    frames = frame if isinstance(frame, dict) else {frame.camera: frame}
+    if cameras is not None and len(cameras) != len(points):
+        raise AnnotationError(f"{len(points)} points but {len(cameras)} cameras: give one camera per point")
+    first = frames[cameras[0]] if cameras else next(iter(frames.values()))
+    used = list(dict.fromkeys(cameras or [first.camera]))
+    others = {c: frames[c] for c in used if c != first.camera}
+    h, w = first.image.shape[:2]
     return Annotation(
         points=[[float(x), float(y)] for x, y in points],
         labels=[str(s) for s in labels],
         image_size=[int(h), int(w)],
-        source_repo_id=frame.repo_id,
-        episode=frame.episode,
-        frame=frame.frame,
-        camera=frame.camera,
+        source_repo_id=first.repo_id,
+        episode=first.episode,
+        frame=first.frame,
+        camera=first.camera,
         landmarks=landmarks,
         object_ids=object_ids,
-        image=frame.image,
+        image=first.image,
+        cameras=list(cameras) if others else None,
+        image_sizes={c: [int(v) for v in f.image.shape[:2]] for c, f in others.items()},
+        images={c: f.image for c, f in others.items()},
     )
 
 
@@ -267,9 +345,11 @@ def output_path(text: str) -> Path:
 
 
 def report(ann: Annotation, path: Path) -> None:
-    pts = ", ".join(f"{lab}=({x:.2f}, {y:.2f})" for lab, (x, y) in zip(ann.labels, ann.points, strict=True))
+    pts = ", ".join(f"{lab}=({x:.2f}, {y:.2f})" for lab, (x, y) in zip(ann.point_names, ann.points, strict=True))
     objects = f" on {len(set(ann.object_ids))} objects {ann.object_ids}" if ann.object_ids is not None else ""
-    print(f"wrote {path} ({ann.num_points} points: {pts}{objects}) and {path.with_suffix('.png').name} beside it")
+    pngs = ", ".join([path.with_suffix(".png").name, *ann.image_files.values()]) if ann.cameras else \
+        path.with_suffix(".png").name
+    print(f"wrote {path} ({ann.num_points} points: {pts}{objects}) and {pngs} beside it")
 
 
 # ---- the page ---------------------------------------------------------------------------------------
@@ -280,13 +360,17 @@ def web_file(name: str) -> bytes:
 
 
 class AnnotationServer:
-    """The local page: GET / (page), /frame.png, /api/info; POST /api/save (validate, write, exit)."""
+    """The local page: GET / (page), /frame.png?camera=i, /api/info; POST /api/save (validate, write,
+    exit). `frames`: one Frame, or {camera: Frame} to offer several cameras (the first first)."""
 
-    def __init__(self, frame: Frame, output: Path, host: str = "127.0.0.1", port: int = 0):
-        self.frame, self.output = frame, output
-        ok, png = cv2.imencode(".png", cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
-        assert ok
-        self.png = png.tobytes()
+    def __init__(self, frames: Frame | dict[str, Frame], output: Path, host: str = "127.0.0.1", port: int = 0):
+        self.frames = frames if isinstance(frames, dict) else {frames.camera: frames}
+        self.frame, self.output = next(iter(self.frames.values())), output
+        self.pngs = []
+        for f in self.frames.values():
+            ok, png = cv2.imencode(".png", cv2.cvtColor(f.image, cv2.COLOR_RGB2BGR))
+            assert ok
+            self.pngs.append(png.tobytes())
         self.saved: Annotation | None = None
         self.lock = threading.Lock()  # one save at a time
         try:
@@ -304,8 +388,16 @@ class AnnotationServer:
     def info(self) -> dict:
         f = self.frame
         h, w = f.image.shape[:2]
+        cams = [{"camera": c, "width": int(x.image.shape[1]), "height": int(x.image.shape[0])}
+                for c, x in self.frames.items()]
         return {"repo_id": f.repo_id, "episode": f.episode, "frame": f.frame, "camera": f.camera,
-                "width": w, "height": h, "output": str(self.output)}
+                "width": w, "height": h, "cameras": cams, "output": str(self.output)}
+
+    def png(self, query: str) -> bytes | None:
+        """frame.png?camera=i: the i-th camera's frame (0 without a query); None for a bad index."""
+        q = dict(kv.split("=", 1) for kv in query.split("&") if "=" in kv)
+        i = q.get("camera", "0")
+        return self.pngs[int(i)] if i.isdigit() and int(i) < len(self.pngs) else None
 
     def save(self, body: dict) -> Annotation:
         """Validate what the page sent and write it; AnnotationError/P3POError say what is wrong."""
@@ -323,7 +415,13 @@ class AnnotationServer:
         labels = [s.strip() for s in labels]
         if any(not s for s in labels):
             raise AnnotationError("a label is empty: give every point a name")
-        ann = build_annotation(self.frame, pts, labels, object_ids=body.get("object_ids")).validate()
+        cameras = body.get("cameras")
+        if cameras is not None and (not isinstance(cameras, list) or not all(c in self.frames for c in cameras)):
+            raise P3POError("the page sent cameras the command did not offer: reload the page")
+        if cameras is not None and len(cameras) != len(pts):
+            raise P3POError("the page sent one camera per point but not as many: reload the page")
+        ann = build_annotation(self.frames, pts, labels, object_ids=body.get("object_ids"),
+                               cameras=cameras or None).validate()
         ann.object_ids = renumber_objects(ann.object_ids)  # 0..G-1 in order of first appearance
         ann.save(self.output)
         self.saved = ann
@@ -348,9 +446,11 @@ class AnnotationServer:
                 self._send(status, json.dumps(obj).encode(), "application/json")
 
             def do_GET(self):
-                name = self.path.split("?", 1)[0].lstrip("/") or "annotate.html"
-                if name == "frame.png":
-                    self._send(HTTPStatus.OK, server.png, "image/png")
+                name, _, query = self.path.partition("?")
+                name = name.lstrip("/") or "annotate.html"
+                png = server.png(query) if name == "frame.png" else None
+                if png is not None:
+                    self._send(HTTPStatus.OK, png, "image/png")
                 elif name == "api/info":
                     self._json(HTTPStatus.OK, server.info())
                 elif name == "favicon.ico":
@@ -436,22 +536,39 @@ def run(cfg: AnnotateConfig) -> Annotation:
     if object_ids is not None and len(object_ids) != len(pts):
         raise P3POError(f"--object_ids has {len(object_ids)} ids but --points has {len(pts)} points: "
                         "give one object id per point")
-    frame = read_frame(cfg.dataset.repo_id, cfg.dataset.root, cfg.episode, cfg.frame, cfg.camera)
+    _, meta = dataset_meta(cfg.dataset.repo_id, cfg.dataset.root)
+    available = colour_cameras(meta)
+    first = cfg.camera or ("observation.image" if "observation.image" in available or not available else available[0])
+    per_point = None  # the camera of each given point
+    if cfg.cameras is not None and (pts is not None or cfg.from_landmarks is not None):
+        per_point = parse_cameras(cfg.cameras, available)
+        n = len(pts) if pts is not None else len([s for s in cfg.from_landmarks.split(",") if s.strip()])
+        if len(per_point) != n:
+            raise P3POError(f"--cameras has {len(per_point)} cameras for {n} points: give one camera per point")
+    if pts is not None or cfg.from_landmarks is not None:
+        shown = per_point or [first]
+    elif cfg.cameras is not None:  # the page: the cameras asked for
+        shown = parse_cameras(cfg.cameras, available)
+    else:  # the page: every colour camera, the first one first
+        shown = [first, *[c for c in available if c != first]]
+    frames = read_frames(cfg.dataset.repo_id, cfg.dataset.root, cfg.episode, cfg.frame, shown)
+    frame = next(iter(frames.values()))
 
     if pts is not None:
-        ann = build_annotation(frame, pts, labels if labels is not None else default_labels(len(pts)),
-                               object_ids=renumber_objects(object_ids))
+        ann = build_annotation(frames, pts, labels if labels is not None else default_labels(len(pts)),
+                               object_ids=renumber_objects(object_ids), cameras=per_point)
         ann.save(out)
     elif cfg.from_landmarks is not None:
-        pts, names, object_ids = landmark_points(frame, cfg.from_landmarks)
-        ann = build_annotation(frame, pts, names, landmarks=names, object_ids=object_ids)
+        pts, names, object_ids = landmark_points(frame, cfg.from_landmarks, per_point)
+        ann = build_annotation(frames, pts, names, landmarks=names, object_ids=object_ids, cameras=per_point)
         ann.save(out)
     else:
-        server = AnnotationServer(frame, out, cfg.host, cfg.port)
+        server = AnnotationServer(frames, out, cfg.host, cfg.port)
         h, w = frame.image.shape[:2]
-        print(f"annotate {frame.repo_id} episode {frame.episode} frame {frame.frame} {frame.camera} ({w}x{h})")
-        print(f"open {server.url}  (click: add point, drag: move, Delete: remove, N: new object, Ctrl+Z: undo, "
-              "Save: write)")
+        more = f" (+ {', '.join(list(frames)[1:])}: the page's camera menu)" if len(frames) > 1 else ""
+        print(f"annotate {frame.repo_id} episode {frame.episode} frame {frame.frame} {frame.camera} ({w}x{h}){more}")
+        print(f"open {server.url}  (click: add point, drag: move, Delete: remove, N: new object, C: next camera, "
+              "Ctrl+Z: undo, Save: write)")
         print(f"remote machine? `ssh -L {server.httpd.server_address[1]}:127.0.0.1:"
               f"{server.httpd.server_address[1]} HOST` and open the URL locally. Ctrl+C quits without saving.",
               flush=True)

@@ -3,6 +3,8 @@
 // exactly (i, j), so the overlay's viewBox runs from -0.5 to W-0.5 and a click maps linearly.
 // Each point lies on an object (an integer id, one colour each); a new point joins the previous
 // point's object unless "New object" (N) is armed.
+// Several cameras: each point belongs to the camera it was clicked on (state.cams, an index into
+// CAMS); the camera menu (or C) switches the image, and only that camera's points are drawn and hit.
 "use strict";
 
 const PALETTE = ["#ff5a5f", "#4cd487", "#4c8dff", "#ffc53d", "#c77dff",
@@ -14,14 +16,15 @@ const SVG_NS = "http://www.w3.org/2000/svg";
 const $ = (id) => document.getElementById(id);
 const img = $("frame"), svg = $("overlay"), list = $("points"), statusEl = $("status");
 
-const state = { points: [], labels: [], objects: [], selected: -1 };
+const state = { points: [], labels: [], objects: [], cams: [], selected: -1 };
+let CAMS = [], view = 0;  // the cameras offered ({camera, width, height}) and the one shown
 const history = [];
 let W = 0, H = 0, zoom = null, scale = 1, drag = null, done = false, labelEdit = null, showLabels = true;
 let newObject = false;  // armed: the next click starts a new object
 
 // ---- state and undo --------------------------------------------------------------------------
 const snapshot = () => ({ points: state.points.map((p) => p.slice()), labels: state.labels.slice(),
-                          objects: state.objects.slice(), selected: state.selected });
+                          objects: state.objects.slice(), cams: state.cams.slice(), selected: state.selected });
 function pushHistory(snap) {
   history.push(snap || snapshot());
   if (history.length > 1000) history.shift();
@@ -29,6 +32,7 @@ function pushHistory(snap) {
 function undo() {
   if (!history.length || done) return;
   Object.assign(state, history.pop());
+  if (state.selected >= 0 && state.cams[state.selected] !== view) showCamera(state.cams[state.selected]);
   setStatus("");
   render();
 }
@@ -41,11 +45,17 @@ function nextLabel() {
 const objectIds = () => [...new Set(state.objects)].sort((a, b) => a - b);
 const freshObject = () => (state.objects.length ? Math.max(...state.objects) + 1 : 0);
 const colourOf = (i) => PALETTE[state.objects[i] % PALETTE.length];
+const onView = (i) => state.cams[i] === view;
 function addPoint(x, y) {
   pushHistory();
+  // A point joins the previous point's object on this camera; the first on a camera starts one
+  // (each camera's points are tracked on its own stream).
+  const mine = state.points.map((_, i) => i).filter(onView);
+  const previous = mine.length ? state.objects[mine.at(-1)] : null;
   state.points.push([x, y]);
   state.labels.push(nextLabel());
-  state.objects.push(newObject ? freshObject() : state.objects.at(-1) ?? 0);
+  state.objects.push(newObject || previous === null ? (state.points.length > 1 ? freshObject() : 0) : previous);
+  state.cams.push(view);
   newObject = false;
   state.selected = state.points.length - 1;
   render();
@@ -57,6 +67,7 @@ function removePoint(i) {
   state.points.splice(i, 1);
   state.labels.splice(i, 1);
   state.objects.splice(i, 1);
+  state.cams.splice(i, 1);
   state.selected = state.points.length ? Math.min(i, state.points.length - 1) : -1;
   render();
 }
@@ -84,6 +95,7 @@ function hitTest(e) {  // index of the point nearest the pointer within HIT_PX, 
   const r = img.getBoundingClientRect(), s = r.width / W;
   let best = -1, bestD = HIT_PX;
   state.points.forEach(([x, y], i) => {
+    if (!onView(i)) return;
     const d = Math.hypot(r.left + (x + 0.5) * s - e.clientX, r.top + (y + 0.5) * s - e.clientY);
     if (d <= bestD) { best = i; bestD = d; }
   });
@@ -101,6 +113,7 @@ function renderOverlay() {
   svg.replaceChildren();
   const k = 1 / scale;  // image pixels per screen pixel
   state.points.forEach(([x, y], i) => {
+    if (!onView(i)) return;
     const colour = colourOf(i), sel = i === state.selected;
     const g = el("g", { class: "mark" + (sel ? " selected" : ""), "data-i": i }, svg);
     if (sel) el("circle", { cx: x, cy: y, r: 9 * k, fill: "none", stroke: "#fff", "stroke-width": 1.5 }, g);
@@ -113,19 +126,24 @@ function renderOverlay() {
     t.textContent = state.labels[i];
   });
 }
-function labelProblems() {  // per-index message for empty or duplicated labels
-  const counts = {};
-  state.labels.forEach((s) => { counts[s.trim()] = (counts[s.trim()] || 0) + 1; });
-  return state.labels.map((s) => (!s.trim() ? "empty label" : counts[s.trim()] > 1 ? "duplicate label" : ""));
+function labelProblems() {  // per-index message for empty labels, or labels repeated on one camera
+  const counts = {}, key = (s, i) => state.cams[i] + "/" + s.trim();
+  state.labels.forEach((s, i) => { counts[key(s, i)] = (counts[key(s, i)] || 0) + 1; });
+  return state.labels.map((s, i) => (!s.trim() ? "empty label" : counts[key(s, i)] > 1 ? "duplicate label" : ""));
 }
 function renderList() {
   const n = state.points.length, problems = labelProblems(), ids = objectIds();
   const choices = [...ids, freshObject()], choicesKey = choices.join();
+  list.classList.toggle("multi", CAMS.length > 1);
   while (list.children.length > n) list.lastChild.remove();
   while (list.children.length < n) list.appendChild(makeRow());
   [...list.children].forEach((row, i) => {
     row.dataset.i = i;
     row.classList.toggle("selected", i === state.selected);
+    row.classList.toggle("other-camera", !onView(i));
+    const cam = row.querySelector(".cam");
+    cam.hidden = CAMS.length < 2;
+    cam.textContent = CAMS.length > 1 ? cameraName(state.cams[i]) : "";
     const sw = row.querySelector(".swatch");
     sw.style.background = colourOf(i);
     sw.textContent = i;
@@ -162,7 +180,8 @@ function render() {
 }
 function makeRow() {
   const row = document.createElement("li");
-  row.innerHTML = '<span class="swatch"></span><input type="text" spellcheck="false" autocomplete="off">' +
+  row.innerHTML = '<span class="swatch"></span><span class="cam" title="The camera of this point"></span>' +
+                  '<input type="text" spellcheck="false" autocomplete="off">' +
                   '<select title="The object this point lies on"></select>' +
                   '<span class="xy"></span><button type="button" class="remove" title="Remove this point">×</button>';
   const idx = () => Number(row.dataset.i);
@@ -170,6 +189,7 @@ function makeRow() {
   row.addEventListener("pointerdown", (e) => {
     if (e.target.closest(".remove")) return;
     state.selected = idx();
+    if (!onView(idx())) showCamera(state.cams[idx()]);  // a point of another camera: show its image
     render();
   });
   input.addEventListener("focus", () => { labelEdit = { i: idx(), snap: snapshot(), pushed: false }; });
@@ -283,10 +303,11 @@ document.addEventListener("keydown", (e) => {
   if (e.target instanceof HTMLInputElement || e.target instanceof HTMLSelectElement) return;  // their own keys
   if (mod && !e.shiftKey && e.key.toLowerCase() === "z") { e.preventDefault(); undo(); return; }
   if (mod || done) return;
-  const i = state.selected;
+  const i = state.selected >= 0 && onView(state.selected) ? state.selected : -1;
   if ((e.key === "Delete" || e.key === "Backspace") && i >= 0) { e.preventDefault(); removePoint(i); return; }
   if (e.key === "Escape") { state.selected = -1; newObject = false; render(); return; }
   if (e.key === "n" || e.key === "N") { toggleNewObject(); return; }
+  if ((e.key === "c" || e.key === "C") && CAMS.length > 1) { showCamera((view + 1) % CAMS.length); return; }
   if (e.key === "+" || e.key === "=") { setZoom(scale + 1); return; }
   if (e.key === "-") { setZoom(scale - 1); return; }
   if (e.key === "0") { setZoom(null); return; }
@@ -319,8 +340,9 @@ async function save() {
     res = await fetch("api/save", {
       method: "POST", headers: { "Content-Type": "application/json" },
       body: JSON.stringify({ points: state.points, labels: state.labels.map((s) => s.trim()),
-                             // one object: no groups (the pipeline groups by proximity)
-                             object_ids: objectIds().length > 1 ? state.objects : null }),
+                             // one object on each camera: no groups (the pipeline groups by proximity)
+                             object_ids: severalObjects() ? state.objects : null,
+                             cameras: CAMS.length > 1 ? state.cams.map((v) => CAMS[v].camera) : null }),
     });
     body = await res.json();
   } catch (err) {
@@ -339,13 +361,34 @@ window.addEventListener("beforeunload", (e) => {
 });
 window.addEventListener("resize", fit);
 
-(async function init() {
-  const info = await (await fetch("api/info")).json();
-  W = info.width; H = info.height;
+// ---- cameras -----------------------------------------------------------------------------------
+const cameraName = (v) => CAMS[v].camera.replace(/^observation\.images\./, "");
+function severalObjects() {  // does any camera hold points on more than one object?
+  return CAMS.some((_, v) => new Set(state.objects.filter((_, i) => state.cams[i] === v)).size > 1);
+}
+let info = null;
+function showCamera(v) {
+  view = v;
+  W = CAMS[v].width; H = CAMS[v].height;
   svg.setAttribute("viewBox", `-0.5 -0.5 ${W} ${H}`);
+  $("camera").value = v;
   $("source").textContent =
-    `${info.repo_id} · episode ${info.episode} · frame ${info.frame} · ${info.camera} · ${W}×${H}`;
-  $("output").textContent = "→ " + info.output;
-  if (img.complete) fit(); else img.addEventListener("load", fit, { once: true });
+    `${info.repo_id} · episode ${info.episode} · frame ${info.frame} · ${CAMS[v].camera} · ${W}×${H}`;
+  if (state.selected >= 0 && !onView(state.selected)) state.selected = -1;
+  img.addEventListener("load", fit, { once: true });
+  img.src = "frame.png?camera=" + v;
   fit();
+}
+$("camera").addEventListener("change", () => {
+  showCamera(Number($("camera").value));
+  $("camera").blur();  // give the keys back to the page
+});
+
+(async function init() {
+  info = await (await fetch("api/info")).json();
+  CAMS = info.cameras;
+  $("camera").replaceChildren(...CAMS.map((c, v) => new Option(c.camera, v)));
+  $("camera-pick").hidden = CAMS.length < 2;
+  $("output").textContent = "→ " + info.output;
+  showCamera(0);
 })();
