@@ -65,7 +65,7 @@ def push(root: str | Path, repo_id: str, private: bool = False) -> None:
     ds.meta.info = _without_images(ds.meta.info)  # in memory only: the files uploaded are those on disk
     try:
         ds.push_to_hub(tags=["p3po", "keypoints"], license="apache-2.0", tag_version=True, private=private,
-                       dataset_description=card_description(root), paper=PAPER, url=PAPER)
+                       dataset_description=card_description(root), paper=PAPER)
     except Exception as e:  # network, auth, quota...: one line; the dataset on disk is complete and kept
         reason = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
         raise P3POError(f"pushing {root} to {repo_id} failed ({reason}): fix that and re-run the same command "

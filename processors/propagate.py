@@ -44,6 +44,7 @@ import hashlib
 import json
 import logging
 import shutil
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -225,10 +226,12 @@ def write_card(root: Path, cfg: PropagateConfig, inp: Inputs, info: dict, src_re
     """README.md of the output; `lerobot_p3po.hub.push` makes it the Hub card's description."""
     ann, settings = inp.ann, inp.settings
     labels = ", ".join(f"`{lab}`" for lab in ann.labels)
-    unit = f"metres in the {settings.frame} frame" if settings.depth != "none" else "pixels, z = 0"
+    unit = (f"3D points, metres in the {settings.frame} frame" if settings.depth != "none"
+            else "(u, v, 0): pixels, no depth (--depth=none)")
     images = "\n".join(f"![annotation ({p.stem})](p3po/{p.name})" for p in sorted((root / "p3po").glob("*.png")))
     k = inp.intrinsics.get(inp.camera)
-    calib = (f"`{np.round(k, 3).tolist()}` (from {inp.intrinsics_source})" if k is not None else "none (2D points)")
+    calib = (f"`{np.round(k, 3).tolist()}` (from {inp.intrinsics_source}); in `meta/info.json` under "
+             f"`features[\"{KEYPOINTS}\"][\"info\"][\"camera_intrinsics\"]`" if k is not None else "none (2D points)")
     text = f"""---
 license: apache-2.0
 task_categories:
@@ -251,7 +254,7 @@ to every frame.
 
 | column | shape | content |
 |---|---|---|
-| `{KEYPOINTS}` | ({3 * ann.num_points},) | 3D points, {unit} |
+| `{KEYPOINTS}` | ({3 * ann.num_points},) | {unit} |
 | `{KEYPOINTS_2D}` | ({2 * ann.num_points},) | pixels (u, v), OpenCV convention |
 | `{KEYPOINTS_VISIBLE}` | ({ann.num_points},) | 1 = visible, 0 = occluded or lost |
 
@@ -267,8 +270,7 @@ image included (PNG base64), is in `meta/info.json` under
 
 - correspondence: `{settings.correspondence}`, tracking: `{settings.tracker}` (online, one frame per
   step), depth: `{settings.depth}`{f" (column `{inp.depth_key}`)" if inp.depth_key else ""}, frame: `{settings.frame}`.
-- camera intrinsics of `{inp.camera}`: {calib}; in `meta/info.json` under
-  `features["{KEYPOINTS}"]["info"]["camera_intrinsics"]`.
+- camera intrinsics of `{inp.camera}`: {calib}.
 - all settings (`features["{KEYPOINTS}"]["info"]["{INFO_PIPELINE}"]`):
 
 ```json
@@ -333,15 +335,21 @@ def propagate(cfg: PropagateConfig) -> Path:
     k = inp.intrinsics.get(camera)
 
     episodes = list(range(ds.meta.total_episodes))
-    for ep in tqdm(episodes, desc="propagating", unit="ep"):
-        out = cache / f"episode_{ep:06d}.npz"
-        if out.is_file():
-            continue
-        rgb, depth = episode_frames(ds, ep, camera, inp.depth_key)
-        res = propagate_episode(pipe, rgb, depth, k, inp.extrinsics)
-        tmp = out.with_name(out.stem + ".tmp.npz")
-        np.savez(tmp, **res)
-        tmp.replace(out)
+    todo = [ep for ep in episodes if not (cache / f"episode_{ep:06d}.npz").is_file()]
+    # One thread decodes the next episode while this one is tracked (decoding and OpenCV release the GIL).
+    with ThreadPoolExecutor(1) as pool:
+        frames_of = {}
+        for i, ep in enumerate(tqdm(todo, desc="propagating", unit="ep", initial=len(episodes) - len(todo),
+                                    total=len(episodes))):
+            for nxt in todo[i:i + 2]:
+                if nxt not in frames_of:
+                    frames_of[nxt] = pool.submit(episode_frames, ds, nxt, camera, inp.depth_key)
+            rgb, depth = frames_of.pop(ep).result()
+            res = propagate_episode(pipe, rgb, depth, k, inp.extrinsics)
+            out = cache / f"episode_{ep:06d}.npz"
+            tmp = out.with_name(out.stem + ".tmp.npz")
+            np.savez(tmp, **res)
+            tmp.replace(out)
 
     # Assemble: the cached episodes as columns, in the source's row order.
     rows = read_columns(src, ["episode_index", "frame_index"])  # the row order dataset_tools copies

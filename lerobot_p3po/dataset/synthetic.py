@@ -21,8 +21,9 @@ SO101_JOINTS = ["shoulder_pan.pos", "shoulder_lift.pos", "elbow_flex.pos", "wris
 CAMERAS = ("observation.images.front", "observation.images.wrist")
 HEIGHT, WIDTH, FPS = 480, 640, 30
 # Object colours (RGB) and their centres at t = 0 on the front camera, in pixels (x, y).
-OBJECTS = {"disc": ((220, 40, 40), (200, 240)), "square": ((40, 170, 60), (420, 200)),
-           "triangle": ((40, 80, 220), (320, 340))}
+# Their paths never cross (on either camera): occlusion is not what these data test.
+OBJECTS = {"disc": ((220, 40, 40), (170, 200)), "square": ((40, 170, 60), (470, 180)),
+           "triangle": ((40, 80, 220), (320, 330))}
 
 
 def object_centres(episode: int, t: int, camera: int = 0) -> dict[str, tuple[float, float]]:
@@ -31,8 +32,8 @@ def object_centres(episode: int, t: int, camera: int = 0) -> dict[str, tuple[flo
     out = {}
     for i, (name, (_, (x0, y0))) in enumerate(OBJECTS.items()):
         phase = 0.7 * episode + 2.1 * i
-        x = x0 + 25 * np.sin(phase) + 60 * np.sin(0.05 * t + phase)  # slow: a few pixels per frame at 30 fps
-        y = y0 + 20 * np.cos(phase) + 30 * np.cos(0.04 * t + phase)
+        x = x0 + 15 * np.sin(phase) + 40 * np.sin(0.05 * t + phase)  # up to 2 pixels per frame at 30 fps
+        y = y0 + 10 * np.cos(phase) + 20 * np.cos(0.04 * t + phase)
         if camera == 1:
             x, y = 1.3 * (x - WIDTH / 2) + WIDTH / 2 + 15, 1.3 * (y - HEIGHT / 2) + HEIGHT / 2 - 10
         out[name] = (float(x), float(y))

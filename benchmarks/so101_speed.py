@@ -1,0 +1,88 @@
+"""Propagation speed on an SO-101-shaped recording (issue 15's target: >= 60 frames/s per camera,
+end to end, decoding included, default backends).
+
+    nice -n 15 .venv/bin/python benchmarks/so101_speed.py [--episodes=20 --length=300 --out=benchmarks/out/so101]
+
+Builds (once) the synthetic two-camera recording of lerobot_p3po/dataset/synthetic.py with
+LeRobot's writer (480x640, 30 fps, LeRobot's default AV1 codec), annotates three points per camera
+on episode 0, frame 0, then runs `lerobot-p3po propagate --depth=none` on each camera and prints
+frames/s for the whole command and the time spent decoding, in the pipeline (correspondence +
+tracking) and assembling the output dataset, with the machine's load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--length", type=int, default=300)
+    p.add_argument("--out", default="benchmarks/out/so101")
+    a = p.parse_args()
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_p3po.annotation import Annotation
+    from lerobot_p3po.dataset.synthetic import CAMERAS, make_so101_dataset, object_centres
+    from lerobot_p3po.processors import propagate as prop
+
+    out = Path(a.out)
+    src = out / "src"
+    if not (src / "meta" / "info.json").is_file():
+        shutil.rmtree(src, ignore_errors=True)
+        t = time.perf_counter()
+        make_so101_dataset(src, episodes=a.episodes, length=a.length, repo_id="local/so101_bench")
+        print(f"built {a.episodes} x {a.length} frames x {len(CAMERAS)} cameras in {time.perf_counter() - t:.0f} s")
+    ds = LeRobotDataset("local/so101_bench", root=src)
+    frames = ds.meta.total_frames
+
+    # Wrap the two stages that scale with frames, to say where the time goes (the command is unchanged).
+    spent = {"decode": 0.0, "pipeline": 0.0}
+
+    def timed(name, fn):
+        def run(*args, **kw):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kw)
+            finally:
+                spent[name] += time.perf_counter() - t
+        return run
+
+    prop.episode_frames = timed("decode", prop.episode_frames)
+    prop.propagate_episode = timed("pipeline", prop.propagate_episode)
+    results = {}
+    for c, camera in enumerate(CAMERAS):
+        img = (ds[0][camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        centres = object_centres(0, 0, c)
+        scale = 1.3 if c == 1 else 1.0  # the wrist camera sees the objects larger (synthetic.render)
+        pts = [centres["disc"], centres["square"], (centres["triangle"][0], centres["triangle"][1] + 10 * scale)]
+        ann = Annotation(points=[list(q) for q in pts], labels=["disc", "square", "triangle"], image_size=[480, 640],
+                         camera=camera, object_ids=[0, 1, 2], image=img).save(out / f"annotation_{c}.json")
+        dst = out / f"kp_{camera.rsplit('.', 1)[-1]}"
+        for d in (dst, dst.with_name(dst.name + ".partial")):
+            shutil.rmtree(d, ignore_errors=True)
+        spent.update(decode=0.0, pipeline=0.0)
+        load = os.getloadavg()[0]
+        t = time.perf_counter()
+        prop.main(["--dataset.repo_id=local/so101_bench", f"--dataset.root={src}", f"--annotation={ann}",
+                   "--output.repo_id=local/so101_bench_kp", f"--output.root={dst}", "--depth=none"])
+        wall = time.perf_counter() - t
+        results[camera] = {"frames": frames, "wall_s": round(wall, 2), "fps": round(frames / wall, 1),
+                           "decode_s": round(spent["decode"], 2), "pipeline_s": round(spent["pipeline"], 2),
+                           "other_s": round(wall - spent["decode"] - spent["pipeline"], 2),
+                           "load_before": round(load, 2), "load_after": round(os.getloadavg()[0], 2)}
+        print(camera, json.dumps(results[camera]), flush=True)
+    (out / "so101_speed.json").write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
