@@ -21,50 +21,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
-from lerobot.envs.utils import preprocess_observation
-from lerobot.policies.factory import make_pre_post_processors
 
 import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm)
-from lerobot_p3po.sims.xarm import LANDMARK_NAMES, XarmLiftEnv
-from lerobot_p3po.pipeline import KeypointPipeline
-from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy
-from lerobot_p3po.visualize import draw, write_mp4
-
-
-class Recording:
-    """Wraps a keypoint pipeline to keep the last frame's 2D points and flags."""
-
-    def __init__(self, inner):
-        self.inner, self.last = inner, None
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-    def __call__(self, *args):
-        self.last = self.inner(*args)
-        return self.last
-
-
-def rollout(policy, pre, post, env: XarmLiftEnv, seed: int, max_steps: int = 250) -> tuple[bool, list]:
-    policy.reset()
-    source = policy.keypoint_source()  # the camera keypoint source: one pipeline per env
-    source.pipelines = [Recording(KeypointPipeline(source.annotation, source.settings))]
-    labels = source.annotation.labels
-    idx = [LANDMARK_NAMES.index(n) for n in (source.annotation.landmarks or [])]
-    obs, _ = env.reset(seed=seed)
-    frames = []
-    for _ in range(max_steps):
-        batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [env.task_description]})
-        with torch.inference_mode():
-            action = post(policy.select_action(batch))
-        kp = source.pipelines[0].last
-        gt = obs["landmarks_px"].reshape(-1, 2)[idx] if idx else None
-        frames.append(draw(obs["pixels"], kp.points_2d, kp.visible, labels, gt, scale=3))
-        obs, _, terminated, truncated, info = env.step(action[0].cpu().numpy())
-        if terminated or truncated:
-            return bool(info["is_success"]), frames
-    return False, frames
+from lerobot_p3po.sims.rollout import load_policy, rollout
+from lerobot_p3po.sims.xarm import XarmLiftEnv
+from lerobot_p3po.visualize import write_mp4
 
 
 def main() -> None:
@@ -76,15 +37,11 @@ def main() -> None:
     p.add_argument("--name", default="p3po")
     p.add_argument("--out", default="benchmarks/figures")
     a = p.parse_args()
-    policy = P3POPolicy.from_pretrained(a.policy).eval()
-    if policy.config.keypoints_source != "pipeline":
-        raise SystemExit("rollout videos show the pipeline's tracked points: use a pipeline checkpoint")
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=a.policy,
-                                         preprocessor_overrides={"device_processor": {"device": "cpu"}})
+    policy, pre, post = load_policy(a.policy)
     env = XarmLiftEnv(**json.loads(a.env))
     found: dict[str, tuple[int, list]] = {}
     for seed in range(a.seed, a.seed + a.tries):
-        ok, frames = rollout(policy, pre, post, env, seed)
+        ok, _, frames = rollout(policy, pre, post, env, seed)
         kind = "success" if ok else "failure"
         print(f"seed {seed}: {kind} after {len(frames)} steps", flush=True)
         found.setdefault(kind, (seed, frames))

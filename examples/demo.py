@@ -2,11 +2,13 @@
 
     record (scripted expert) -> annotate (one frame) -> propagate (correspondence + tracking +
     lifting) -> score the keypoints against the sim's ground truth -> lerobot-train p3po ->
-    lerobot-eval with online keypoints -> success rate
+    lerobot-eval with online keypoints -> success rate -> a side-by-side video of one evaluation
+    episode (the camera | the points the policy tracked online)
 
 Every stage writes under --output_dir and is skipped when its result already exists, so an
 interrupted demo resumes where it stopped. Flags: --output_dir, --num_episodes, --steps,
---eval_episodes, --points (landmark names used as the "click").
+--eval_episodes, --points (landmark names used as the "click"). The defaults fit in 15 minutes
+on a 2-core CPU after set-up (benchmarks/RESULTS.md, "make demo").
 """
 
 from __future__ import annotations
@@ -42,11 +44,17 @@ def stage(name: str, done: Path, cmd: list[str]) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--output_dir", default="outputs/demo")
-    p.add_argument("--num_episodes", type=int, default=10)
+    p.add_argument("--num_episodes", type=int, default=20)
     p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--eval_episodes", type=int, default=10)
+    p.add_argument("--eval_episodes", type=int, default=20)
     p.add_argument("--points", default=DEFAULT_POINTS)
+    p.add_argument("--side_by_side", help=argparse.SUPPRESS)  # internal: the video stage, in its own process
+    p.add_argument("--policy_path", help=argparse.SUPPRESS)
     a = p.parse_args()
+    if a.side_by_side:
+        side_by_side_video(Path(a.side_by_side), a.policy_path)
+        return
+    t_start = time.time()
     out = Path(a.output_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     src, kp, ann = out / "xarm_lift", out / "xarm_lift_kp", out / "annotation.json"
@@ -90,11 +98,44 @@ def main() -> None:
     info = json.loads((ev / "eval_info.json").read_text())["overall"]
     n = int(info["n_episodes"])
     k = round(info["pc_success"] * n / 100)
-    print(f"\n[demo] results in {out}")
-    print(f"[demo]   dataset:     {src}\n[demo]   keypoints:   {kp}\n[demo]   tracked:     {overlay}\n"
-          f"[demo]   checkpoint:  {train}/checkpoints/last/pretrained_model\n[demo]   eval videos: {ev}/videos")
-    print(f"[demo] P3-PO success on {n} new in-domain episodes: {k}/{n} ({info['pc_success']:.0f}%)")
+    side = out / "eval_episode0_side_by_side.mp4"
+    if not side.exists():  # lerobot-eval's first episode (seed 1000) again, with the tracked points drawn
+        print("[demo] side-by-side video of evaluation episode 0", flush=True)
+        r = subprocess.run([sys.executable, __file__, "--side_by_side", str(side),
+                            "--policy_path", str(train / "checkpoints" / "last" / "pretrained_model")])
+        if r.returncode != 0:
+            sys.exit("[demo] the side-by-side video failed; fix the error above and re-run `make demo`")
+    score_line, pct = score.read_text().strip().splitlines()[-1], info["pc_success"]
+    table = f"""
+| what | result |
+|---|---|
+| P3-PO success on {n} new in-domain episodes (lerobot-eval, seeds 1000-{999 + n}) | **{k}/{n} ({pct:.0f}%)** |
+| keypoints vs the sim's ground truth ({a.num_episodes} training episodes) | `{score_line}` |
+| demonstrations / training steps | {a.num_episodes} / {a.steps} |
+| side-by-side video (camera, tracked points) | {side} |
+| tracked points on a training episode | {overlay} |
+| lerobot-eval videos | {ev}/videos |
+| checkpoint | {train}/checkpoints/last/pretrained_model |
+| this run | {(time.time() - t_start) / 60:.1f} min (stages already done are skipped) |
+"""
+    (out / "summary.md").write_text(table)
+    print(f"\n[demo] results in {out} (also in {out / 'summary.md'}):{table}")
 
+
+def side_by_side_video(path: Path, checkpoint: str) -> None:
+    """Plays evaluation episode 0 (seed 1000) with the checkpoint and writes camera | tracked points."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm)
+    from lerobot_p3po.sims.rollout import load_policy, rollout, side_by_side
+    from lerobot_p3po.sims.xarm import XarmLiftEnv
+    from lerobot_p3po.visualize import write_mp4
+
+    policy, pre, post = load_policy(checkpoint)
+    env = XarmLiftEnv()
+    ok, raw, drawn = rollout(policy, pre, post, env, seed=1000)
+    env.close()
+    write_mp4(side_by_side(raw, drawn), path, fps=15)
+    print(f"[demo] wrote {path} ({len(raw)} frames, {'success' if ok else 'failure'})")
 
 if __name__ == "__main__":
     main()

@@ -1,0 +1,94 @@
+#!/usr/bin/env bash
+# Image baselines trained to convergence on the xArm lift (issue 14), resumable: every stage skips what
+# it already produced, and an interrupted training resumes from its last checkpoint.
+#   nohup bash benchmarks/image_baselines.sh > benchmarks/out/baselines/run.log 2>&1 &
+# Why these sizes (measured here, DESIGN §9): ResNet-18 from scratch dominates ACT's step on this CPU;
+# at 96x96 RGB a small ACT runs ~4.9 steps/s at batch 8 (1.5-1.8 at 224 px), so two hours give ~35k
+# steps instead of ~10k. The demonstrations are the P3-PO benchmark's (seeds 0-29, the same expert
+# trajectories), re-rendered at 96 px without depth; lerobot-eval renders the same 96 px camera.
+# Every SAVE steps a checkpoint is kept; `curve` evaluates each on CURVE_EPISODES seeds from 1000 (the
+# learning curve), `final` the last one on 30.
+#   METHODS="act diffusion"   STEPS=40000  SAVE=5000  STAGES=record,train,curve
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+PY=.venv/bin/python
+OUT=${BENCH_OUT:-benchmarks/out/baselines}
+METHODS=${METHODS:-act}
+STEPS=${STEPS:-40000}
+SAVE=${SAVE:-5000}
+CURVE_EPISODES=${CURVE_EPISODES:-10}
+STAGES=${STAGES:-record,train,curve}
+SEED=${TRAIN_SEED:-1000}  # the training seed (lerobot-train --seed); 1000 is LeRobot's default
+export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
+mkdir -p "$OUT"
+has() { [[ ",$STAGES," == *",$1,"* ]]; }
+ENV96=(--env.type=xarm --env.observation_height=96 --env.observation_width=96 --env.render_depth=false)
+
+if has record; then
+  [ -d "$OUT/xarm_lift_96" ] || $BIN/lerobot-p3po record "${ENV96[@]}" --dataset.repo_id=local/xarm_lift_96 \
+    --dataset.root="$OUT/xarm_lift_96" --num_episodes=30 --seed=0 > "$OUT/record.log" 2>&1
+  # ACT and Diffusion take every numeric observation.* column as state: keep RGB, state and action only.
+  [ -d "$OUT/xarm_lift_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$OUT/xarm_lift_96" "$OUT/xarm_lift_96_rgb"
+fi
+
+# The policies' sizes. ACT: LeRobot's architecture, narrower (dim 128, 2 encoder + 1 decoder layers), no
+# VAE (one expert, one mode), chunk 20 with temporal ensembling (re-planned every step, as P3-PO), and
+# lr 1e-4 for a backbone trained from scratch (LeRobot's 1e-5 suits a pretrained one). Diffusion:
+# LeRobot's UNet at a quarter of its widths, DDIM with 10 inference steps (CPU evaluation).
+flags() {
+  case $1 in
+    act) echo --policy.type=act --policy.pretrained_backbone_weights=null --policy.dim_model=128 \
+      --policy.n_heads=8 --policy.dim_feedforward=512 --policy.n_encoder_layers=2 --policy.n_decoder_layers=1 \
+      --policy.use_vae=false --policy.chunk_size=20 --policy.n_action_steps=1 --policy.temporal_ensemble_coeff=0.01 \
+      --policy.optimizer_lr=1e-4 --policy.optimizer_lr_backbone=1e-4 --batch_size=8 ;;
+    diffusion) echo --policy.type=diffusion --policy.pretrained_backbone_weights=null \
+      --policy.down_dims='[128,256,512]' --policy.crop_shape='[84,84]' --policy.noise_scheduler_type=DDIM \
+      --policy.use_group_norm=true --policy.num_inference_steps=10 --policy.n_obs_steps=2 --policy.horizon=16 --policy.n_action_steps=8 \
+      --batch_size=32 ;;
+  esac
+}
+
+CK=checkpoints/last/pretrained_model
+for m in $METHODS; do
+  d="$OUT/train_$m"
+  if has train; then
+    last=$(cat "$d/checkpoints/last/training_state/training_step.json" 2>/dev/null | $PY -c \
+      'import json,sys; print(json.load(sys.stdin)["step"])' 2>/dev/null || echo 0)
+    if [ "$last" -lt "$STEPS" ]; then
+      if [ -d "$d/checkpoints/last" ]; then
+        echo "[baselines] $m: resuming at step $last of $STEPS"
+        $BIN/lerobot-train --config_path="$d/$CK/train_config.json" --resume=true --steps="$STEPS" \
+          >> "$OUT/train_$m.log" 2>&1
+      else
+        rm -rf "$d"
+        echo "[baselines] $m: training $STEPS steps"
+        # shellcheck disable=SC2046
+        $BIN/lerobot-train $(flags "$m") --dataset.repo_id=local/xarm_lift_96_rgb --dataset.root="$OUT/xarm_lift_96_rgb" \
+          --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --seed="$SEED" \
+          --steps="$STEPS" --save_freq="$SAVE" --log_freq=250 --output_dir="$d" > "$OUT/train_$m.log" 2>&1
+      fi
+    fi
+  fi
+  if has curve; then  # every kept checkpoint, on the same seeds
+    for ck in "$d"/checkpoints/[0-9]*; do
+      [ -d "$ck" ] || continue
+      step=$((10#$(basename "$ck")))
+      e="$OUT/eval_${m}_$step"
+      [ -f "$e/eval_info.json" ] && continue
+      rm -rf "$e"
+      echo "[baselines] $m: evaluating step $step on $CURVE_EPISODES episodes"
+      $BIN/lerobot-eval --policy.path="$ck/pretrained_model" "${ENV96[@]}" --eval.n_episodes="$CURVE_EPISODES" \
+        --eval.batch_size=1 --seed=1000 --policy.device=cpu --output_dir="$e" > "$e.log" 2>&1
+    done
+  fi
+done
+$PY - "$OUT" <<'EOF'
+import json, sys
+from pathlib import Path
+out = Path(sys.argv[1])
+for f in sorted(out.glob("eval_*/eval_info.json"), key=lambda p: (p.parent.name.rsplit("_", 1)[0], int(p.parent.name.rsplit("_", 1)[1]))):
+    o = json.loads(f.read_text())["overall"]
+    n = int(o["n_episodes"]); k = round(o["pc_success"] * n / 100)
+    print(f"{f.parent.name}: {k}/{n}")
+EOF
