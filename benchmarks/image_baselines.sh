@@ -14,6 +14,7 @@ cd "$(dirname "$0")/.."
 BIN=.venv/bin
 PY=.venv/bin/python
 OUT=${BENCH_OUT:-benchmarks/out/baselines}
+DATA=${BASELINE_DATA:-benchmarks/out/baselines}  # the 96 px demonstrations, shared by every training seed
 METHODS=${METHODS:-act}
 STEPS=${STEPS:-40000}
 SAVE=${SAVE:-5000}
@@ -21,15 +22,15 @@ CURVE_EPISODES=${CURVE_EPISODES:-10}
 STAGES=${STAGES:-record,train,curve}
 SEED=${TRAIN_SEED:-1000}  # the training seed (lerobot-train --seed); 1000 is LeRobot's default
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-mkdir -p "$OUT"
+mkdir -p "$OUT" "$DATA"
 has() { [[ ",$STAGES," == *",$1,"* ]]; }
 ENV96=(--env.type=xarm --env.observation_height=96 --env.observation_width=96 --env.render_depth=false)
 
 if has record; then
-  [ -d "$OUT/xarm_lift_96" ] || $BIN/lerobot-p3po record "${ENV96[@]}" --dataset.repo_id=local/xarm_lift_96 \
-    --dataset.root="$OUT/xarm_lift_96" --num_episodes=30 --seed=0 > "$OUT/record.log" 2>&1
+  [ -d "$DATA/xarm_lift_96" ] || $BIN/lerobot-p3po record "${ENV96[@]}" --dataset.repo_id=local/xarm_lift_96 \
+    --dataset.root="$DATA/xarm_lift_96" --num_episodes=30 --seed=0 > "$DATA/record.log" 2>&1
   # ACT and Diffusion take every numeric observation.* column as state: keep RGB, state and action only.
-  [ -d "$OUT/xarm_lift_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$OUT/xarm_lift_96" "$OUT/xarm_lift_96_rgb"
+  [ -d "$DATA/xarm_lift_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_96" "$DATA/xarm_lift_96_rgb"
 fi
 
 # The policies' sizes. ACT: LeRobot's architecture, narrower (dim 128, 2 encoder + 1 decoder layers), no
@@ -64,7 +65,7 @@ for m in $METHODS; do
         rm -rf "$d"
         echo "[baselines] $m: training $STEPS steps"
         # shellcheck disable=SC2046
-        $BIN/lerobot-train $(flags "$m") --dataset.repo_id=local/xarm_lift_96_rgb --dataset.root="$OUT/xarm_lift_96_rgb" \
+        $BIN/lerobot-train $(flags "$m") --dataset.repo_id=local/xarm_lift_96_rgb --dataset.root="$DATA/xarm_lift_96_rgb" \
           --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --seed="$SEED" \
           --steps="$STEPS" --save_freq="$SAVE" --log_freq=250 --output_dir="$d" > "$OUT/train_$m.log" 2>&1
       fi

@@ -1,0 +1,116 @@
+"""Success over training seeds (issue 14): per-seed k/n and the mean with a 95% interval.
+
+    .venv/bin/python benchmarks/seeds_table.py --cells benchmarks/out/seeds/cells \
+        --methods p3po,act [--out benchmarks/out/seeds]
+
+Reads the cells of benchmarks/success_table.py named `<method>_s<seed>__<condition>` (one
+lerobot-eval per trained seed and condition) and writes seeds.md (a row per condition, a column per
+method: `k1/n, k2/n, k3/n -> mean% [lo, hi]`) and seeds.png (bars at the mean, the interval drawn).
+
+The interval is a two-level bootstrap (10 000 resamples): seeds are drawn with replacement, then
+episodes within each drawn seed, so it holds both what a training seed changes and the episodes'
+own noise; with one seed it is the plain bootstrap over episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from success_table import ROWS
+
+CELL = re.compile(r"(?P<method>.+)_s(?P<seed>\d+)__(?P<cond>[a-z0-9_]+)$")
+
+
+def load(cells: Path) -> dict[str, dict[str, dict[int, list[bool]]]]:
+    """method -> condition -> seed -> per-episode successes."""
+    out: dict = {}
+    for f in sorted(cells.glob("*/eval_info.json")):
+        m = CELL.match(f.parent.name)
+        if not m:
+            continue
+        successes = json.loads(f.read_text())["per_task"][0]["metrics"]["successes"]
+        out.setdefault(m["method"], {}).setdefault(m["cond"], {})[int(m["seed"])] = [bool(s) for s in successes]
+    return out
+
+
+def bootstrap(per_seed: list[list[bool]], n_boot: int = 10_000, rng_seed: int = 0) -> tuple[float, float, float]:
+    """Mean success over seeds and its 95% two-level bootstrap interval (fractions)."""
+    rng = np.random.default_rng(rng_seed)
+    runs = [np.asarray(s, float) for s in per_seed]
+    mean = float(np.mean([r.mean() for r in runs]))
+    stats = np.empty(n_boot)
+    for b in range(n_boot):
+        picked = rng.integers(len(runs), size=len(runs))
+        stats[b] = np.mean([rng.choice(runs[i], size=len(runs[i])).mean() for i in picked])
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return mean, float(lo), float(hi)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--cells", default="benchmarks/out/seeds/cells")
+    p.add_argument("--methods", default="", help="comma-separated; default: every method found")
+    p.add_argument("--out", default="benchmarks/out/seeds")
+    a = p.parse_args()
+    data = load(Path(a.cells))
+    methods = [m for m in a.methods.split(",") if m] or sorted(data)
+    missing = [m for m in methods if m not in data]
+    if missing:
+        raise SystemExit(f"no cells for {missing} in {a.cells} (cells are named <method>_s<seed>__<condition>)")
+    conds = [c for c in ROWS if any(c in data[m] for m in methods)]
+    summary = {m: {} for m in methods}
+    lines = ["| condition | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for c in conds:
+        row = []
+        for m in methods:
+            seeds = data[m].get(c)
+            if not seeds:
+                row.append("-")
+                continue
+            runs = [seeds[s] for s in sorted(seeds)]
+            mean, lo, hi = bootstrap(runs)
+            summary[m][c] = {"per_seed": {s: [sum(seeds[s]), len(seeds[s])] for s in sorted(seeds)},
+                             "mean": mean, "ci95": [lo, hi]}
+            ks = ", ".join(f"{sum(r)}/{len(r)}" for r in runs)
+            row.append(f"{ks} -> {100 * mean:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]")
+        lines.append(f"| {ROWS[c]} | " + " | ".join(row) + " |")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "seeds.md").write_text("\n".join(lines) + "\n")
+    (out / "seeds.json").write_text(json.dumps(summary, indent=2) + "\n")
+    plot(summary, conds, out / "seeds.png")
+    print("\n".join(lines))
+    print(f"wrote {out / 'seeds.md'}, {out / 'seeds.png'}")
+
+
+def plot(summary: dict, conds: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(summary)
+    x = np.arange(len(conds))
+    w = 0.8 / max(len(methods), 1)
+    fig, ax = plt.subplots(figsize=(1.6 * len(conds) + 2, 4))
+    for i, m in enumerate(methods):
+        mean = np.array([100 * summary[m][c]["mean"] if c in summary[m] else np.nan for c in conds])
+        lo = np.array([100 * summary[m][c]["ci95"][0] if c in summary[m] else np.nan for c in conds])
+        hi = np.array([100 * summary[m][c]["ci95"][1] if c in summary[m] else np.nan for c in conds])
+        ax.bar(x + (i - (len(methods) - 1) / 2) * w, mean, w, yerr=[mean - lo, hi - mean], capsize=3, label=m)
+    ax.set_xticks(x, [ROWS[c] for c in conds], rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("success (%), mean over training seeds")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title("xArm lift: success, 95% two-level bootstrap interval (seeds, episodes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()
