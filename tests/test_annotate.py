@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import threading
 import urllib.error
 import urllib.request
@@ -391,3 +392,47 @@ def test_port_in_use_is_one_line_error(image_ds, tmp_path):
         port = s.getsockname()[1]
         with pytest.raises(P3POError, match=f"cannot serve the page on 127.0.0.1:{port}"):
             annotate.AnnotationServer(frame, tmp_path / "a.json", port=port)
+
+
+# ---- several cameras (annotation version 2) --------------------------------------------------------
+def two_camera_annotation(**kw) -> Annotation:
+    front, side = np.full((40, 60, 3), 10, np.uint8), np.full((30, 50, 3), 200, np.uint8)
+    base = {"points": [[1, 1], [20, 30], [1, 1]], "labels": ["a", "b", "a"], "image_size": [40, 60],
+            "camera": "observation.images.front", "image": front,
+            "cameras": ["observation.images.front", "observation.images.front", "observation.images.side"],
+            "image_sizes": {"observation.images.side": [30, 50]}, "images": {"observation.images.side": side},
+            "object_ids": [0, 1, 1]}
+    return Annotation(**{**base, **kw})
+
+
+def test_two_camera_annotation_round_trip_and_v1_compatibility(tmp_path):
+    ann = two_camera_annotation().validate()  # the same pixel and label on two cameras is fine
+    path = ann.save(tmp_path / "ann.json")
+    saved = json.loads(path.read_text())
+    assert saved["version"] == 2 and saved["image_files"] == {"observation.images.side": "ann.side.png"}
+    back = Annotation.load(path)
+    np.testing.assert_array_equal(back.images["observation.images.side"], ann.images["observation.images.side"])
+    assert back.camera_names == ["observation.images.front", "observation.images.side"]
+    assert back.point_names == ["front/a", "front/b", "side/a"]
+    side = back.for_camera("observation.images.side")
+    assert (side.points, side.labels, side.image_size, side.object_ids) == ([[1, 1]], ["a"], [30, 50], [0])
+    embedded = Annotation.from_dict(back.to_dict(with_image=True))  # what a checkpoint carries
+    np.testing.assert_array_equal(embedded.images["observation.images.side"], ann.images["observation.images.side"])
+    # One camera stays a version-1 file (older releases read it), without the new fields.
+    one = Annotation(points=[[1, 1]], labels=["a"], image_size=[40, 60], cameras=["observation.image"]).validate()
+    assert one.cameras is None and one.to_dict()["version"] == 1 and "cameras" not in one.to_dict()
+    old = {"points": [[1, 1]], "labels": ["a"], "image_size": [40, 60], "version": 1}
+    assert Annotation.from_dict(old).validate().point_names == ["a"]
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"cameras": ["observation.images.front"]}, "3 points but 1 cameras"),
+    ({"image_sizes": {}}, "no image size [height, width] for camera observation.images.side"),
+    ({"points": [[1, 1], [20, 30], [55, 1]]}, "outside the 50x30 image of observation.images.side"),
+    ({"camera": "observation.images.side"}, "the first point is on observation.images.front"),
+    ({"labels": ["a", "a", "b"]}, "labels must be unique on each camera"),
+    ({"images": {"observation.images.side": np.zeros((5, 5, 3), np.uint8)}}, "reference image is 5x5"),
+])
+def test_bad_two_camera_annotations_are_one_line(kw, message):
+    with pytest.raises(AnnotationError, match=re.escape(message)):
+        two_camera_annotation(**kw).validate()

@@ -181,3 +181,42 @@ def test_calibration_is_valid_before_the_first_reset():
     np.testing.assert_allclose(before, fresh.world_from_camera, atol=1e-9)  # the camera is fixed
     assert np.isclose(abs(np.linalg.det(before[:3, :3])), 1.0)
     fresh.close()
+
+
+def test_second_camera(env):
+    """--env.cameras='[front,side]': `pixels` becomes a dict (LeRobot's observation.images.<name>), each
+    camera with its own depth, calibration and landmarks; the front view is the one-camera env's, the
+    side camera's calibration back-projects its depth onto the table and its landmarks onto its depth."""
+    from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+
+    from lerobot_p3po.sims.xarm import XarmEnv
+
+    two = XarmLiftEnv(cameras=["front", "side"])
+    try:
+        obs, _ = two.reset(seed=0)
+        one, _ = env.reset(seed=0)
+        assert set(obs["pixels"]) == {"front", "side"} and two.observation_space.contains(obs)
+        np.testing.assert_array_equal(obs["pixels"]["front"], one["pixels"])
+        np.testing.assert_array_equal(obs["landmarks_px.front"], one["landmarks_px"])
+        k = obs["camera_intrinsics.side"].reshape(3, 3).astype(np.float64)
+        t = obs["camera_extrinsics.side"].reshape(4, 4).astype(np.float64)
+        depth = obs["images.side_depth"][..., 0]
+        vs, us = np.mgrid[190:220:3, 20:200:6]  # the table top in the side view's foreground
+        world = geometry.camera_to_world(geometry.unproject(np.stack([us.ravel(), vs.ravel()], 1).astype(float),
+                                                            depth[vs.ravel(), us.ravel()], k), t)
+        assert (np.abs(world[:, 2] - TABLE_TOP_Z) < 0.005).mean() > 0.9
+        i = LANDMARK_NAMES.index("object_top_center")
+        px = obs["landmarks_px.side"].reshape(-1, 2)[i]
+        assert obs["landmarks_visible.side"][i] == 1.0
+        assert abs(_bilinear(depth, *px) - obs["landmarks_3d.side"].reshape(-1, 3)[i, 2]) < 0.003
+        batch = preprocess_observation({key: v if key == "pixels" else v[None] for key, v in obs.items()} | {
+            "pixels": {c: img[None] for c, img in obs["pixels"].items()}})
+        assert {"observation.images.front", "observation.images.side", "observation.images.side_depth",
+                "observation.camera_intrinsics.side"} <= set(batch)
+    finally:
+        two.close()
+    feats = env_to_policy_features(XarmEnv(cameras=["front", "side"]))
+    assert feats["observation.images.side"].shape == (3, 224, 224) and "observation.image" not in feats
+    assert "observation.image" in env_to_policy_features(XarmEnv())
+    with pytest.raises(Exception, match="name each camera once, from front, side"):
+        XarmEnv(cameras=["front", "top"])

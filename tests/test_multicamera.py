@@ -172,3 +172,26 @@ def test_missing_camera_and_bad_cameras_are_one_line(recorded):
         MultiCameraPipeline(ann, PipelineSettings(depth="none"))({FRONT: ann.image})
     with pytest.raises(P3POError, match="camera 'top' is not in the dataset: use one of observation.images.front"):
         parse_cameras("[front, top]", [FRONT, SIDE])  # what annotate --cameras= checks
+
+
+def test_landmark_oracle_reads_each_points_camera(recorded):
+    """The ground-truth source on two cameras, from the env's observation as LeRobot batches it."""
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_p3po.sims.oracle import LandmarkOracle
+    from lerobot_p3po.sims.xarm import LANDMARK_NAMES, XarmLiftEnv
+
+    _, ann = recorded
+    env = XarmLiftEnv(observation_height=SIZE, observation_width=SIZE, cameras=["front", "side"])
+    try:
+        obs, _ = env.reset(seed=5)
+    finally:
+        env.close()
+    batch = preprocess_observation({k: {c: x[None] for c, x in v.items()} if k == "pixels" else v[None]
+                                    for k, v in obs.items()})
+    got = LandmarkOracle(ann, PipelineSettings(depth="none"))(batch).reshape(-1, 3)
+    for k, (c, n) in enumerate(zip(ann.point_cameras, ann.landmarks, strict=True)):
+        want = obs[f"landmarks_px.{c.rsplit('.', 1)[-1]}"].reshape(-1, 2)[LANDMARK_NAMES.index(n)]
+        np.testing.assert_allclose(got[k, :2].numpy(), want, atol=1e-4)
+    world = LandmarkOracle(ann, PipelineSettings(frame="world"))(batch).reshape(-1, 3)
+    np.testing.assert_allclose(world[0].numpy(), world[4].numpy(), atol=1e-4)  # one point seen by both cameras

@@ -134,6 +134,43 @@ def test_keypoint_noise_is_a_persistent_training_offset():
         small_config(keypoint_noise_m=-1.0)
 
 
+def test_2d_points_are_read_as_two_values():
+    """A --depth=none dataset's points (u, v, 0): the encoder reads K*2 values, z never matters, the
+    graph holds pixel distances, the noise is in pixels and stays off z; the wrong unit is refused."""
+    feats = {OBS_KEYPOINTS: {"dtype": "float32", "shape": [K * 3], "info": {
+        "p3po_pipeline": dataclasses.asdict(PipelineSettings(depth="none"))}}, "observation.state": {"shape": [4]}}
+    for representation, width in (("points", K * 2), ("graph", K * (K - 1) // 2)):
+        cfg = small_config(representation=representation)
+        cfg.set_dataset_feature_metadata(feats)
+        assert cfg.point_dim == 2
+        policy = P3POPolicy(cfg).eval()
+        assert policy.model.encoder[0].in_features == width
+        kp = torch.randn(3, K * 3) * 50
+        moved = kp.clone()
+        moved[:, 2::3] += 7.0  # z is not an input
+        assert torch.equal(policy.point_features(kp), policy.point_features(moved))
+    cfg = small_config(keypoint_noise_px=2.0)
+    cfg.set_dataset_feature_metadata(feats)
+    policy = P3POPolicy(cfg).train()
+    seen, features = [], policy.point_features
+    policy.point_features = lambda kp, state=None: seen.append(kp) or features(kp, state)
+    batch = batch_for(policy.config, b=8)
+    policy.forward(batch)
+    d = (seen[-1] - batch[OBS_KEYPOINTS])[:, 0]
+    assert not d[:, 2::3].any() and 1.4 < d[:, 0::3].std() < 2.6
+    with pytest.raises(P3POError, match="keypoints are pixels .*keypoint_noise_px"):
+        bad = small_config(keypoint_noise_m=0.01)
+        bad.set_dataset_feature_metadata(feats)
+        P3POPolicy(bad)
+    with pytest.raises(P3POError, match="keypoints are 3D .*keypoint_noise_m"):
+        P3POPolicy(small_config(keypoint_noise_px=1.0))
+    three_d = small_config()
+    three_d.set_dataset_feature_metadata({OBS_KEYPOINTS: {"dtype": "float32", "shape": [K * 3]}})
+    with pytest.raises(P3POError, match="reads 3 values per keypoint but the dataset's keypoints have 2"):
+        three_d.set_dataset_feature_metadata(feats)
+    assert small_config().coords == 3  # a checkpoint from before point_dim: 3D
+
+
 def test_history_stride_targets_and_deployment():
     """history_stride=2: history positions are 2 frames apart in the history read, the targets
     and the deployed history alike."""

@@ -180,8 +180,8 @@ def parse_cameras(text: str, available: list[str]) -> list[str]:
     text = text.strip()
     try:
         names = literal(text) if text.startswith("[") else [s.strip() for s in text.split(",")]
-    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
-        names = None
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):  # bare names: [front, side]
+        names = [s.strip() for s in text.strip("[]").split(",")] if text.endswith("]") else None
     if not isinstance(names, list) or not names or not all(isinstance(n, str) and n.strip() for n in names):
         raise P3POError(f"--cameras must be a list of camera keys like '[observation.images.front]', got {text!r}")
     keys = []
