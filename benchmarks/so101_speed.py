@@ -32,7 +32,7 @@ def main() -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lerobot_p3po.annotation import Annotation
-    from lerobot_p3po.dataset.synthetic import CAMERAS, make_so101_dataset, object_centres
+    from lerobot_p3po.dataset.synthetic import CAMERAS, make_so101_dataset, marks
     from lerobot_p3po.processors import propagate as prop
 
     out = Path(a.out)
@@ -62,10 +62,7 @@ def main() -> None:
     results = {}
     for c, camera in enumerate(CAMERAS):
         img = (ds[0][camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-        centres = object_centres(0, 0, c)
-        scale = 1.3 if c == 1 else 1.0  # the wrist camera sees the objects larger (synthetic.render)
-        pts = [centres["disc"], centres["square"], (centres["triangle"][0], centres["triangle"][1] + 10 * scale)]
-        ann = Annotation(points=[list(q) for q in pts], labels=["disc", "square", "triangle"], image_size=[480, 640],
+        ann = Annotation(points=marks(0, 0, c).tolist(), labels=["disc", "square", "triangle"], image_size=[480, 640],
                          camera=camera, object_ids=[0, 1, 2], image=img).save(out / f"annotation_{c}.json")
         dst = out / f"kp_{camera.rsplit('.', 1)[-1]}"
         for d in (dst, dst.with_name(dst.name + ".partial")):

@@ -161,7 +161,8 @@ def check_inputs(cfg: PropagateConfig, dst_may_exist: bool = False) -> Inputs:
     if dst == src or src in dst.parents:
         raise P3POError(f"--output.root={dst} is inside the source dataset: write the keypoints elsewhere")
     if dst.exists() and not dst_may_exist:
-        raise P3POError(f"{dst} already exists: choose another --output.root or delete it")
+        raise P3POError(f"{dst} already exists: choose another --output.root or delete it (or, if this command "
+                        "made it, add --push_to_hub=true to push it)")
     settings = pipeline_settings(cfg)
     ann = Annotation.load(cfg.annotation)
     if ann.image is None:

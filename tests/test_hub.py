@@ -14,7 +14,7 @@ from lerobot_p3po.processors import propagate as prop
 
 from lerobot_p3po import hub
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.dataset.synthetic import CAMERAS, make_so101_dataset, object_centres
+from lerobot_p3po.dataset.synthetic import CAMERAS, make_so101_dataset, marks
 from lerobot_p3po.errors import P3POError
 
 REPO = "someone/so101_kp"
@@ -96,9 +96,8 @@ def source(tmp_path_factory):
     base = tmp_path_factory.mktemp("hub")
     src = base / "src"
     ds = make_so101_dataset(src, episodes=2, length=20, repo_id="local/so101_hub")
-    c = object_centres(0, 0, 0)
     img = ds[0][CAMERAS[0]].permute(1, 2, 0).numpy()
-    ann = Annotation(points=[list(c["disc"]), list(c["square"])], labels=["disc_mark", "square_corner"],
+    ann = Annotation(points=marks(0, 0, 0)[:2].tolist(), labels=["disc_mark", "square_corner"],
                      image_size=[480, 640], camera=CAMERAS[0], object_ids=[0, 1],
                      image=(img * 255).round().astype("uint8"))
     return base, src, ann.save(base / "ann" / "annotation.json")

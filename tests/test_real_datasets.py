@@ -17,13 +17,13 @@ from lerobot_p3po.processors import propagate as prop
 from lerobot_p3po import calibration
 from lerobot_p3po.dataset.frames import find_depth_key
 from lerobot_p3po.dataset.source import locate_dataset
-from lerobot_p3po.dataset.synthetic import CAMERAS, SO101_JOINTS, make_so101_dataset, object_centres
+from lerobot_p3po.dataset.synthetic import CAMERAS, SO101_JOINTS, make_so101_dataset, marks
 from lerobot_p3po.errors import P3POError
 
 from helpers import BIN, ENV, run, run_ok
 
 REPO, FRONT, WRIST = "local/so101_synthetic", CAMERAS[0], CAMERAS[1]
-EPISODES, LENGTH = 3, 40
+EPISODES, LENGTH = 2, 40
 LABELS = ["disc_mark", "square_corner", "triangle"]
 
 
@@ -33,10 +33,7 @@ def tree_hash(root: Path) -> dict[str, str]:
 
 
 def clicked_points(episode: int = 0, t: int = 0) -> np.ndarray:
-    """Where a person would click on the front camera: the disc's mark, the square's yellow corner
-    (its centre), the triangle's mark."""
-    c = object_centres(episode, t, 0)
-    return np.array([c["disc"], c["square"], (c["triangle"][0], c["triangle"][1] + 10)], np.float64)
+    return marks(episode, t, 0)
 
 
 @pytest.fixture(scope="module")

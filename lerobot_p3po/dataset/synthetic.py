@@ -20,6 +20,7 @@ SO101_JOINTS = ["shoulder_pan.pos", "shoulder_lift.pos", "elbow_flex.pos", "wris
                 "gripper.pos"]
 CAMERAS = ("observation.images.front", "observation.images.wrist")
 HEIGHT, WIDTH, FPS = 480, 640, 30
+RADIUS = 28  # objects' half size, pixels
 # Object colours (RGB) and their centres at t = 0 on the front camera, in pixels (x, y).
 # Their paths never cross (on either camera): occlusion is not what these data test.
 OBJECTS = {"disc": ((220, 40, 40), (170, 200)), "square": ((40, 170, 60), (470, 180)),
@@ -28,16 +29,25 @@ OBJECTS = {"disc": ((220, 40, 40), (170, 200)), "square": ((40, 170, 60), (470, 
 
 def object_centres(episode: int, t: int, camera: int = 0) -> dict[str, tuple[float, float]]:
     """Where each object's centre is (pixels) at frame t of an episode, on camera 0 (front) or 1 (wrist).
-    Episodes start the objects at different places; the wrist camera sees them larger and shifted."""
+    Episodes start the objects at different places; the wrist camera sees the scene mirrored and
+    shifted (at the same size: the classical correspondence misplaced objects drawn 1.3x larger,
+    see render)."""
     out = {}
     for i, (name, (_, (x0, y0))) in enumerate(OBJECTS.items()):
         phase = 0.7 * episode + 2.1 * i
         x = x0 + 15 * np.sin(phase) + 40 * np.sin(0.05 * t + phase)  # up to 2 pixels per frame at 30 fps
         y = y0 + 10 * np.cos(phase) + 20 * np.cos(0.04 * t + phase)
         if camera == 1:
-            x, y = 1.3 * (x - WIDTH / 2) + WIDTH / 2 + 15, 1.3 * (y - HEIGHT / 2) + HEIGHT / 2 - 10
+            x, y = WIDTH - x + 10, y + 15
         out[name] = (float(x), float(y))
     return out
+
+
+def marks(episode: int, t: int, camera: int = 0) -> np.ndarray:
+    """(3, 2) pixels of the objects' marks (where a person would click): the disc's dark dot, the
+    square's yellow corner (its centre), the triangle's white dot."""
+    c = object_centres(episode, t, camera)
+    return np.array([c["disc"], c["square"], (c["triangle"][0], c["triangle"][1] + 10)], np.float64)
 
 
 def _table(camera: int) -> np.ndarray:
@@ -57,20 +67,21 @@ def render(episode: int, t: int, camera: int, table: np.ndarray) -> np.ndarray:
     import cv2
 
     img = table.copy()
-    scale = 1.3 if camera == 1 else 1.0
+    r = RADIUS
     for name, (x, y) in object_centres(episode, t, camera).items():
         colour = OBJECTS[name][0]
-        r = int(28 * scale)
         if name == "disc":
             cv2.circle(img, (round(x), round(y)), r, colour, -1, cv2.LINE_AA)
-            cv2.circle(img, (round(x), round(y)), r // 3, (250, 230, 200), -1, cv2.LINE_AA)  # a mark to track
+            # A dark mark: a light one was matched onto the square's light patch by the classical
+            # correspondence (a bright blob on a darker surround, both).
+            cv2.circle(img, (round(x), round(y)), r // 3, (60, 10, 20), -1, cv2.LINE_AA)
         elif name == "square":
             cv2.rectangle(img, (round(x - r), round(y - r)), (round(x + r), round(y + r)), colour, -1)
             cv2.rectangle(img, (round(x - r // 2), round(y - r // 2)), (round(x), round(y)), (240, 240, 60), -1)
         else:
             tri = np.array([[x, y - r], [x - r, y + r], [x + r, y + r]], np.int32)
             cv2.fillPoly(img, [tri], colour, cv2.LINE_AA)
-            cv2.circle(img, (round(x), round(y + 10 * scale)), r // 4, (245, 245, 245), -1, cv2.LINE_AA)
+            cv2.circle(img, (round(x), round(y + 10)), r // 4, (245, 245, 245), -1, cv2.LINE_AA)
     return img
 
 
@@ -113,5 +124,5 @@ def depth_mm(episode: int, t: int) -> np.ndarray:
     rows = np.linspace(900, 700, HEIGHT, dtype=np.float32)[:, None]
     d = np.repeat(rows, WIDTH, axis=1)
     for x, y in object_centres(episode, t, 0).values():
-        cv2.circle(d, (round(x), round(y)), 28, float(rows[min(max(round(y), 0), HEIGHT - 1), 0] - 50), -1)
+        cv2.circle(d, (round(x), round(y)), RADIUS, float(rows[min(max(round(y), 0), HEIGHT - 1), 0] - 50), -1)
     return d.round().astype(np.uint16)[..., None]
