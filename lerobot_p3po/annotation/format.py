@@ -123,6 +123,8 @@ class Annotation:
             raise AnnotationError(f"cameras must be a list of camera keys, one per point, got {cams!r}")
         if len(cams) != self.num_points:
             raise AnnotationError(f"{self.num_points} points but {len(cams)} cameras: give one camera per point")
+        if not isinstance(self.image_sizes, dict) or not isinstance(self.image_files, dict):
+            raise AnnotationError("image_sizes and image_files must map camera keys to values: re-save the annotation")
         if cams[0] != self.camera:
             raise AnnotationError(f"camera is {self.camera} but the first point is on {cams[0]}: they must agree")
         for c in dict.fromkeys(cams):
