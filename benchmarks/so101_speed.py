@@ -46,15 +46,19 @@ def main() -> None:
     frames = ds.meta.total_frames
 
     # Wrap the two stages that scale with frames, to say where the time goes (the command is unchanged).
-    spent = {"decode": 0.0, "pipeline": 0.0}
+    # Decoding runs in its own thread, overlapped with the pipeline: their wall times overlap, so
+    # each stage's CPU time (thread_time: the calling thread's) is kept too. On a shared machine the
+    # CPU times say what the work costs; frames / process CPU time approximates an idle core's rate.
+    spent = {}
 
     def timed(name, fn):
         def run(*args, **kw):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             try:
                 return fn(*args, **kw)
             finally:
-                spent[name] += time.perf_counter() - t
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
+                spent[name + "_cpu"] = spent.get(name + "_cpu", 0.0) + time.thread_time() - c
         return run
 
     prop.episode_frames = timed("decode", prop.episode_frames)
@@ -67,15 +71,15 @@ def main() -> None:
         dst = out / f"kp_{camera.rsplit('.', 1)[-1]}"
         for d in (dst, dst.with_name(dst.name + ".partial")):
             shutil.rmtree(d, ignore_errors=True)
-        spent.update(decode=0.0, pipeline=0.0)
+        spent.clear()
         load = os.getloadavg()[0]
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         prop.main(["--dataset.repo_id=local/so101_bench", f"--dataset.root={src}", f"--annotation={ann}",
                    "--output.repo_id=local/so101_bench_kp", f"--output.root={dst}", "--depth=none"])
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         results[camera] = {"frames": frames, "wall_s": round(wall, 2), "fps": round(frames / wall, 1),
-                           "decode_s": round(spent["decode"], 2), "pipeline_s": round(spent["pipeline"], 2),
-                           "other_s": round(wall - spent["decode"] - spent["pipeline"], 2),
+                           "process_cpu_s": round(cpu, 2), "frames_per_cpu_s": round(frames / cpu, 1),
+                           **{k: round(v, 2) for k, v in sorted(spent.items())},
                            "load_before": round(load, 2), "load_after": round(os.getloadavg()[0], 2)}
         print(camera, json.dumps(results[camera]), flush=True)
     (out / "so101_speed.json").write_text(json.dumps(results, indent=2) + "\n")
