@@ -236,3 +236,19 @@ def test_depth_by_convention_and_intrinsics_file(with_depth, so101, tmp_path):
     assert np.allclose(kp[..., 0], (uv[..., 0] - 320) * kp[..., 2] / 600, atol=1e-3)
     card = (dst / "README.md").read_text()
     assert "--intrinsics" in card and f"`{FRONT}_depth`" in card and (dst / "p3po" / "annotation.png").is_file()
+
+
+def test_forward_decoding_matches_lerobots_decoder(so101):
+    """dataset/frames.py decodes colour video itself (PyAV, one forward pass): the frames must be
+    exactly those LeRobot's own reader gives, on a later episode of the concatenated file too."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_p3po.dataset.frames import episode_bounds, episode_frames
+
+    _, src, _ = so101
+    ds = LeRobotDataset(REPO, root=src)
+    picked = [0, 17, LENGTH - 1]
+    mine, _ = episode_frames(ds, 1, WRIST, frames=picked)
+    lo, _ = episode_bounds(ds, 1)
+    theirs = np.stack([(ds[lo + f][WRIST].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for f in picked])
+    assert np.array_equal(mine, theirs)
