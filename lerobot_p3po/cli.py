@@ -13,6 +13,7 @@ COMMANDS = {
     "propagate": ("lerobot_p3po.processors.propagate", "propagate the points to every frame, lift to 3D"),
     "score-keypoints": ("lerobot_p3po.scoring", "score propagated keypoints against sim ground truth"),
     "visualize": ("lerobot_p3po.visualize", "render an episode with its tracked points (mp4)"),
+    "push": ("lerobot_p3po.hub", "push a propagated dataset to the Hub (LeRobot's push_to_hub, version tag, card)"),
 }
 
 

@@ -12,7 +12,9 @@ folder HF_LEROBOT_HOME/<repo_id>, then its Hub cache; offline with HF_HUB_OFFLIN
 
 Per episode, the KeypointPipeline runs semantic correspondence on the first frame and the online
 tracker on every later frame (as at deployment), then lifts the points to 3D with depth and the
-camera intrinsics. A NEW dataset is written (the source is only read) with
+camera intrinsics; an annotation on several cameras runs one pipeline per camera, each on its own
+stream (pipeline.MultiCameraPipeline), and its points are one vector in annotation order, named
+`<camera>/<label>` (Annotation.point_names). A NEW dataset is written (the source is only read) with
 
   observation.keypoints          float32 (K*3,)  names <label>.x/.y/.z, metres, camera frame
                                                  (or world frame with --frame=world)
@@ -70,7 +72,7 @@ from lerobot_p3po.dataset.frames import episode_frames, find_depth_key
 from lerobot_p3po.dataset.source import locate_dataset
 from lerobot_p3po.depth.depth_anything import DepthAnythingOptions
 from lerobot_p3po.errors import P3POError, parse_flags
-from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+from lerobot_p3po.pipeline import MultiCameraPipeline, PipelineSettings
 from lerobot_p3po.tracking.cotracker import CoTrackerOptions
 
 log = logging.getLogger("lerobot_p3po.propagate")
@@ -135,11 +137,16 @@ class Inputs:
     info: dict  # the source's meta/info.json
     ann: Annotation
     settings: PipelineSettings
-    camera: str
-    depth_key: str | None  # with --depth=dataset
-    intrinsics: dict[str, np.ndarray]  # per camera key (the propagated one, and any --intrinsics names)
+    camera: str  # the dataset camera of the annotation's first camera
+    depth_key: str | None  # with --depth=dataset: the first camera's
+    intrinsics: dict[str, np.ndarray]  # per camera key (the propagated ones, and any --intrinsics names)
     intrinsics_source: str  # '--intrinsics', 'dataset info' or ''
-    extrinsics: np.ndarray | None
+    extrinsics: np.ndarray | None  # the first camera's, with --frame=world
+    # Several cameras: each annotated camera -> the dataset camera read for it (the same key, unless
+    # --camera renames a one-camera annotation's), and per annotated camera its depth key and extrinsics.
+    sources: dict[str, str] = field(default_factory=dict)
+    depth_keys: dict[str, str | None] = field(default_factory=dict)
+    extrinsics_of: dict[str, np.ndarray | None] = field(default_factory=dict)
 
 
 def output_root(cfg: PropagateConfig) -> Path:
@@ -168,41 +175,59 @@ def check_inputs(cfg: PropagateConfig, dst_may_exist: bool = False) -> Inputs:
     if ann.image is None:
         raise P3POError(f"{cfg.annotation} has no reference image: re-save it with `lerobot-p3po annotate`")
     feats = info["features"]
-    camera = cfg.camera or ann.camera
-    if camera not in feats or feats[camera]["dtype"] not in ("video", "image"):
-        cams = [k for k, f in feats.items() if f["dtype"] in ("video", "image")]
-        raise P3POError(f"the dataset has no camera '{camera}' (cameras: {cams or 'none'}): pass --camera=KEY")
-    shape = feats[camera]["shape"]
-    ann.check_image_size(shape[0], shape[1], what=f"the dataset's {camera}")
-    cam_info = feats[camera].get("info") or {}
-    depth_key = find_depth_key(feats, camera, cfg.depth_key) if settings.depth == "dataset" else None
-    intrinsics, source = calibration.resolve_intrinsics(feats, camera, cfg.intrinsics)
-    if settings.depth != "none" and camera not in intrinsics:
-        raise P3POError(
-            f"lifting to 3D needs {camera}'s intrinsics and its info has no 'camera_intrinsics': pass "
-            "--intrinsics=fx,fy,cx,cy (or a JSON file of 3x3 matrices per camera), or use --depth=none (2D points)"
-        )
-    extrinsics = None
-    if settings.frame == "world":
-        if "camera_extrinsics" not in cam_info:
-            raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
-        extrinsics = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4)
-        r = extrinsics[:3, :3]
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
+    cams = [k for k, f in feats.items() if f["dtype"] in ("video", "image")]
+    if cfg.camera and len(ann.camera_names) > 1:
+        raise P3POError(f"--camera renames a one-camera annotation's camera, but {cfg.annotation} has points on "
+                        f"{', '.join(ann.camera_names)}: leave --camera out")
+    sources = {c: cfg.camera or c for c in ann.camera_names}
+    missing = [c for c in sources.values() if c not in cams]
+    if missing:
+        shown = ", ".join(f"'{c}'" for c in missing)
+        raise P3POError(f"the dataset has no camera {shown}, on which the annotation has points (cameras: "
+                        f"{', '.join(cams) or 'none'}): pass --camera=KEY or annotate this dataset")
+    if cfg.intrinsics and len(sources) > 1 and None in calibration.parse_intrinsics(cfg.intrinsics):
+        raise P3POError("--intrinsics=fx,fy,cx,cy is for one camera, and the annotation has several: give a JSON "
+                        "file mapping each camera key to its 3x3 K")
+    intrinsics, depth_keys, extrinsics_of, source = {}, {}, {}, ""
+    for c, camera in sources.items():
+        shape = feats[camera]["shape"]
+        ann.for_camera(c).check_image_size(shape[0], shape[1], what=f"the dataset's {camera}")
+        cam_info = feats[camera].get("info") or {}
+        depth_keys[c] = find_depth_key(feats, camera, cfg.depth_key if len(sources) == 1 else None) \
+            if settings.depth == "dataset" else None
+        k_of, src_of = calibration.resolve_intrinsics(feats, camera, cfg.intrinsics)
+        intrinsics |= k_of
+        source = source or src_of
+        if settings.depth != "none" and camera not in intrinsics:
             raise P3POError(
-                f"{camera}'s camera_extrinsics is not a rigid world_from_camera transform (rotation "
-                f"{r.round(3).tolist()}): fix the recording's calibration or use --frame=camera"
+                f"lifting to 3D needs {camera}'s intrinsics and its info has no 'camera_intrinsics': pass "
+                "--intrinsics=fx,fy,cx,cy (or a JSON file of 3x3 matrices per camera), or use --depth=none (2D points)"
             )
+        extrinsics_of[c] = None
+        if settings.frame == "world":
+            if "camera_extrinsics" not in cam_info:
+                raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
+            t = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4)
+            r = t[:3, :3]
+            if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
+                raise P3POError(
+                    f"{camera}'s camera_extrinsics is not a rigid world_from_camera transform (rotation "
+                    f"{r.round(3).tolist()}): fix the recording's calibration or use --frame=camera"
+                )
+            extrinsics_of[c] = t
+    first = ann.camera_names[0]
+    camera, depth_key, extrinsics = sources[first], depth_keys[first], extrinsics_of[first]
     if cfg.push_to_hub:
         hub.check_repo_id(cfg.output.repo_id, "--output.repo_id")  # before hours of propagation, not after
-    return Inputs(src, dst, info, ann, settings, camera, depth_key, intrinsics, source, extrinsics)
+    return Inputs(src, dst, info, ann, settings, camera, depth_key, intrinsics, source, extrinsics, sources,
+                  depth_keys, extrinsics_of)
 
 
 def run_key(inp: Inputs) -> str:
     """What must match for cached episodes (or a finished output) to be reused."""
     blob = json.dumps(
         {"annotation": inp.ann.to_dict(with_image=True) | {"created": ""}, "settings": asdict(inp.settings),
-         "camera": inp.camera, "depth_key": inp.depth_key,
+         "camera": inp.camera, "depth_key": inp.depth_key, "sources": inp.sources, "depth_keys": inp.depth_keys,
          "intrinsics": {c: k.tolist() for c, k in sorted(inp.intrinsics.items())},
          "frames": inp.info.get("total_frames"), "episodes": inp.info.get("total_episodes")},
         sort_keys=True,
@@ -211,11 +236,18 @@ def run_key(inp: Inputs) -> str:
 
 
 # ---- propagation ---------------------------------------------------------------------------------
-def propagate_episode(pipe: KeypointPipeline, rgb, depth, intrinsics, extrinsics) -> dict[str, np.ndarray]:
+def propagate_episode(pipe: MultiCameraPipeline, rgb: dict, depth: dict, intrinsics: dict, extrinsics: dict
+                      ) -> dict[str, np.ndarray]:
+    """One episode through the pipeline; each argument maps the annotation's cameras to their frames
+    (T, H, W, 3), depth (T, H, W) or None, K and world_from_camera (or None)."""
     pipe.reset()
     k3, k2, vis = [], [], []
-    for t in range(len(rgb)):
-        fr = pipe(rgb[t], None if depth is None else depth[t], intrinsics, extrinsics)
+    lengths = {c: len(v) for c, v in rgb.items()}
+    if len(set(lengths.values())) != 1:
+        raise P3POError(f"the cameras of an episode have different frame counts {lengths}: re-record it")
+    for t in range(next(iter(lengths.values()))):
+        fr = pipe({c: v[t] for c, v in rgb.items()}, {c: None if d is None else d[t] for c, d in depth.items()},
+                  intrinsics, extrinsics)
         k3.append(fr.points_3d)
         k2.append(fr.points_2d)
         vis.append(fr.visible)
@@ -317,7 +349,7 @@ def propagate(cfg: PropagateConfig) -> Path:
         hub.push(dst, cfg.output.repo_id, cfg.private)
         return dst
     # The backends load (and fail, e.g. a deep model without weights) before anything is written.
-    pipe = KeypointPipeline(ann, settings)
+    pipe = MultiCameraPipeline(ann, settings)
     partial = dst.with_name(dst.name + PARTIAL_SUFFIX)
     cache = partial / "episodes"
     key_file = partial / "run_key.txt"
@@ -334,6 +366,11 @@ def propagate(cfg: PropagateConfig) -> Path:
     src_repo = cfg.dataset.repo_id or f"local/{src.name}"
     ds = LeRobotDataset(src_repo, root=src)
     k = inp.intrinsics.get(camera)
+    ks = {c: inp.intrinsics.get(src_cam) for c, src_cam in inp.sources.items()}
+
+    def episode_frames_by_camera(ep: int) -> tuple[dict, dict]:
+        got = {c: episode_frames(ds, ep, src_cam, inp.depth_keys[c]) for c, src_cam in inp.sources.items()}
+        return {c: g[0] for c, g in got.items()}, {c: g[1] for c, g in got.items()}
 
     episodes = list(range(ds.meta.total_episodes))
     todo = [ep for ep in episodes if not (cache / f"episode_{ep:06d}.npz").is_file()]
@@ -344,9 +381,9 @@ def propagate(cfg: PropagateConfig) -> Path:
                                     total=len(episodes))):
             for nxt in todo[i:i + 2]:
                 if nxt not in frames_of:
-                    frames_of[nxt] = pool.submit(episode_frames, ds, nxt, camera, inp.depth_key)
+                    frames_of[nxt] = pool.submit(episode_frames_by_camera, nxt)
             rgb, depth = frames_of.pop(ep).result()
-            res = propagate_episode(pipe, rgb, depth, k, inp.extrinsics)
+            res = propagate_episode(pipe, rgb, depth, ks, inp.extrinsics_of)
             out = cache / f"episode_{ep:06d}.npz"
             tmp = out.with_name(out.stem + ".tmp.npz")
             np.savez(tmp, **res)

@@ -35,7 +35,7 @@ def make_dataset(root: Path, seeds=(0, 1), steps: int = STEPS) -> Path:
                                    robot_type="xarm7", use_videos=True,
                                    depth_encoder=DepthEncoderConfig(depth_min=0.1, depth_max=env.depth_far))
         for s in seeds:
-            run_expert_episode(env, s, steps, lambda o, a: ds.add_frame(_frame(o, a, env.task_description, None)))
+            run_expert_episode(env, s, steps, lambda o, a: ds.add_frame(_frame(o, a, env.task_description, sim)))
             ds.save_episode()
         ds.finalize()
     finally:

@@ -101,27 +101,14 @@ class Frame:
     colour_cameras: list[str] = field(default_factory=list)  # the dataset's colour camera keys
 
 
-def resolve_root(repo_id: str, root: str | None) -> Path:
-    if root:
-        return Path(root).expanduser()
-    default = Path("outputs/datasets") / repo_id
-    if (default / "meta/info.json").is_file():
-        return default
-    from lerobot.utils.constants import HF_LEROBOT_HOME
-
-    return Path(HF_LEROBOT_HOME) / repo_id
-
-
 def dataset_meta(repo_id: str, root: str | None):
-    """(folder, LeRobotDatasetMetadata) of a dataset on disk (offline); one-line errors when there is none."""
+    """(folder, LeRobotDatasetMetadata) of a dataset found as LeRobot finds it (dataset.source: the
+    root, LeRobot's local folder or Hub cache); one-line errors when there is none."""
+    from lerobot_p3po.dataset.source import locate_dataset
+
     if not repo_id:
-        raise P3POError("no dataset given: pass --dataset.repo_id=... and --dataset.root=DIR")
-    path = resolve_root(repo_id, root)
-    if not (path / "meta/info.json").is_file():
-        raise P3POError(
-            f"no LeRobotDataset at {path} (meta/info.json is missing): pass the dataset's folder as "
-            "--dataset.root, or record one with `lerobot-p3po record`"
-        )
+        raise P3POError("no dataset given: pass --dataset.repo_id=... (and --dataset.root=DIR for a folder)")
+    path = locate_dataset(repo_id, root)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a dataset on disk needs no Hub
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 

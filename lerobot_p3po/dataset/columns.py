@@ -1,7 +1,8 @@
 """The columns P3-PO adds to a LeRobotDataset, and the keys of what travels with them.
 
   observation.keypoints          float32 (K*3,)  names <label>.x/.y/.z: metres (camera or world
-                                                 frame), or pixels with z = 0 (--depth=none)
+                                                 frame), or pixels with z = 0 (--depth=none);
+                                                 several cameras: <camera>/<label>.x (front/handle.x)
   observation.keypoints_2d       float32 (K*2,)  names <label>.u/.v, pixels (OpenCV convention)
   observation.keypoints_visible  float32 (K,)    1 where the point is visible
 
@@ -31,9 +32,11 @@ LANDMARKS_3D = "observation.landmarks_3d"
 
 
 def keypoint_features(annotation, settings, camera: str) -> dict[str, dict]:
-    """LeRobot feature descriptions of the three keypoint columns."""
-    labels = annotation.labels
-    unit = "pixels (u, v); z = 0 (--depth=none)" if settings.depth == "none" else f"metres, {settings.frame} frame"
+    """LeRobot feature descriptions of the three keypoint columns; a point's name is its label, or
+    `<camera>/<label>` on an annotation with several cameras (Annotation.point_names)."""
+    labels, cameras = annotation.point_names, annotation.camera_names
+    frame = "each point's camera" if len(cameras) > 1 and settings.frame == "camera" else settings.frame
+    unit = "pixels (u, v); z = 0 (--depth=none)" if settings.depth == "none" else f"metres, {frame} frame"
     return {
         KEYPOINTS: {
             "dtype": "float32", "shape": (3 * len(labels),), "names": [f"{lab}.{c}" for lab in labels for c in "xyz"],
@@ -41,6 +44,7 @@ def keypoint_features(annotation, settings, camera: str) -> dict[str, dict]:
                 INFO_ANNOTATION: annotation.to_dict(with_image=True),
                 INFO_PIPELINE: asdict(settings),
                 "camera": camera,
+                "cameras": cameras,
                 "unit": unit,
                 "frame": settings.frame,
             },
