@@ -205,7 +205,7 @@ def test_bad_flag_is_one_line_error_from_the_command(tmp_path, flag, message):
 
 def test_missing_dataset(tmp_path, capsys):
     line = cli_error(capsys, cmd(tmp_path / "nowhere", tmp_path / "a.json", "--points=[[1, 1]]"))
-    assert "no LeRobotDataset at" in line and "nowhere" in line
+    assert "is not a LeRobot dataset" in line and "nowhere" in line
     line = cli_error(capsys, ["--points=[[1, 1]]"])
     assert "--dataset.repo_id" in line
 
