@@ -8,7 +8,7 @@
 # trajectories), re-rendered at 96 px without depth; lerobot-eval renders the same 96 px camera.
 # Every SAVE steps a checkpoint is kept; `curve` evaluates each on CURVE_EPISODES seeds from 1000 (the
 # learning curve), `final` the last one on 30.
-#   METHODS="act diffusion"   STEPS=40000  SAVE=5000  STAGES=record,train,curve
+#   METHODS="act diffusion"   STEPS=24000  SAVE=5000  STAGES=record,train,curve
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -16,7 +16,7 @@ PY=.venv/bin/python
 OUT=${BENCH_OUT:-benchmarks/out/baselines}
 DATA=${BASELINE_DATA:-benchmarks/out/baselines}  # the 96 px demonstrations, shared by every training seed
 METHODS=${METHODS:-act}
-STEPS=${STEPS:-40000}
+STEPS=${STEPS:-24000}  # ~2 h at the 3.4 steps/s measured here (the issue's budget)
 SAVE=${SAVE:-5000}
 CURVE_EPISODES=${CURVE_EPISODES:-10}
 STAGES=${STAGES:-record,train,curve}

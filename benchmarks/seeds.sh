@@ -13,7 +13,7 @@ OUT=${BENCH_OUT:-benchmarks/out/seeds}
 SEEDS=${SEEDS:-1000 1001 1002}
 METHODS=${METHODS:-p3po act}
 CONDITIONS=${CONDITIONS:-in_domain,new_colour_purple,distractors_2,spatial_x2,new_colour_orange,new_size_small,distractors_4}
-ACT_STEPS=${ACT_STEPS:-40000}
+ACT_STEPS=${ACT_STEPS:-24000}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
 CK=checkpoints/last/pretrained_model
