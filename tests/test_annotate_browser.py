@@ -116,6 +116,14 @@ def annotate_page(dataset: Path, out: Path, repo: str = REPO):
         cmd.kill()
 
 
+def save_and_exit(page, cmd, wrote: str) -> None:
+    """Clicks Save, waits for the page's OK, the command's `wrote ...` line and its exit 0."""
+    page.click("#save")
+    page.wait_for_function("document.getElementById('status').classList.contains('ok')")
+    cmd.wait_for(wrote, timeout=30)
+    assert cmd.proc.wait(timeout=30) == 0
+
+
 def test_click_drag_delete_label_undo_save(dataset, tmp_path):
     out = tmp_path / "ann.json"
     with annotate_page(dataset, out) as (cmd, page, errors):
@@ -264,10 +272,7 @@ def test_object_groups(dataset, tmp_path):
             assert len(set(shown)) == 3 and shown[1] == shown[4] and shown[2] == shown[3], shown
         assert swatch == overlay
         page.screenshot(path=str(tmp_path / "annotate_groups.png"))
-        page.click("#save")
-        page.wait_for_function("document.getElementById('status').classList.contains('ok')")
-        cmd.wait_for(r"wrote .*groups\.json .*on 3 objects \[0, 1, 2, 2, 1\]", timeout=30)
-        assert cmd.proc.wait(timeout=30) == 0
+        save_and_exit(page, cmd, r"wrote .*groups\.json .*on 3 objects \[0, 1, 2, 2, 1\]")
     assert not errors, errors
     saved = json.loads(out.read_text())
     assert saved["object_ids"] == [0, 1, 2, 2, 1]  # renumbered 0..G-1 in order of first appearance
@@ -343,10 +348,7 @@ def test_switching_camera(two_camera_dataset, tmp_path):
         assert page.locator("#camera").input_value() == "1"
         page.locator("#points li").nth(2).locator("input").fill("p0")  # p0 again, but on another camera: fine
         page.screenshot(path=str(tmp_path / "annotate_two_cameras.png"))
-        page.click("#save")
-        page.wait_for_function("document.getElementById('status').classList.contains('ok')")
-        cmd.wait_for(r"wrote .*two\.json .*front/p0.*side/p0", timeout=30)
-        assert cmd.proc.wait(timeout=30) == 0
+        save_and_exit(page, cmd, r"wrote .*two\.json .*front/p0.*side/p0")
     assert not errors, errors
 
     saved = json.loads(out.read_text())
