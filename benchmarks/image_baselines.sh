@@ -7,8 +7,9 @@
 # steps instead of ~10k. The demonstrations are the P3-PO benchmark's (seeds 0-29, the same expert
 # trajectories), re-rendered at 96 px without depth; lerobot-eval renders the same 96 px camera.
 # Every SAVE steps a checkpoint is kept; `curve` evaluates each on CURVE_EPISODES seeds from 1000 (the
-# learning curve), `final` the last one on 30.
-#   METHODS="act diffusion"   STEPS=24000  SAVE=5000  STAGES=record,train,curve
+# learning curve), `final` the last one on every lift condition of benchmarks/success_table.py (30
+# episodes each, seeds from 1000, as P3-PO's table), cached in $OUT/success/cells.
+#   METHODS="act diffusion"   STEPS=24000  SAVE=5000  STAGES=record,train,curve,final
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -19,7 +20,7 @@ METHODS=${METHODS:-act}
 STEPS=${STEPS:-24000}  # ~2 h at the 3.4 steps/s measured here (the issue's budget)
 SAVE=${SAVE:-5000}
 CURVE_EPISODES=${CURVE_EPISODES:-10}
-STAGES=${STAGES:-record,train,curve}
+STAGES=${STAGES:-record,train,curve,final}
 SEED=${TRAIN_SEED:-1000}  # the training seed (lerobot-train --seed); 1000 is LeRobot's default
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT" "$DATA"
@@ -82,6 +83,10 @@ for m in $METHODS; do
       $BIN/lerobot-eval --policy.path="$ck/pretrained_model" "${ENV96[@]}" --eval.n_episodes="$CURVE_EPISODES" \
         --eval.batch_size=1 --seed=1000 --policy.device=cpu --output_dir="$e" > "$e.log" 2>&1
     done
+  fi
+  if has final && [ -d "$d/$CK" ]; then  # two cells at once, one core each
+    OMP_NUM_THREADS=1 $PY benchmarks/success_table.py --out "$OUT/success" --jobs 2 --n_episodes=30 \
+      --methods "${m}_converged=$d/$CK::${ENV96[*]:1}"
   fi
 done
 $PY - "$OUT" <<'EOF'

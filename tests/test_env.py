@@ -39,6 +39,22 @@ def test_reset_and_step_are_deterministic(env):
     assert not np.array_equal(other["landmarks_px"], runs[0]["landmarks_px"])
 
 
+def test_render_shows_the_current_state(env):
+    """render() reuses the observation's frame (lerobot-eval's video) but never a stale one."""
+    import mujoco
+
+    obs, _ = env.reset(seed=3)
+    for _ in range(4):
+        obs, *_ = env.step(np.array([0.5, 0.0, -0.5, 1.0], np.float32))
+    np.testing.assert_array_equal(env.render(), obs["pixels"])
+    np.testing.assert_array_equal(env.render(), env._render_rgb_depth(False)[0])
+    env.data.qpos[0] += 0.3  # the state moved without a step: the frame must follow
+    mujoco.mj_forward(env.model, env.data)
+    moved = env.render()
+    assert not np.array_equal(moved, obs["pixels"])
+    np.testing.assert_array_equal(moved, env._render_rgb_depth(False)[0])
+
+
 def test_landmark_depth_matches_rendered_depth(env):
     """A visible landmark on the cube's top face lies on the rendered surface.
 

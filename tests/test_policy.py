@@ -195,6 +195,23 @@ def test_history_stride_targets_and_deployment():
     assert torch.allclose(chunks[-1], policy.model(policy.point_features(hist))[:, -1], atol=1e-6)
 
 
+def test_deployment_ignores_autocast():
+    """lerobot-eval wraps the rollout in autocast when --policy.use_amp (a training speed-up): the
+    deployed model still runs in full precision, with the same actions."""
+    torch.manual_seed(0)
+    policy = P3POPolicy(small_config()).eval()
+    g = torch.Generator().manual_seed(2)
+    frames = [{OBS_KEYPOINTS: torch.randn(1, K * 3, generator=g), "observation.state": torch.randn(1, 4, generator=g)}
+              for _ in range(3)]
+    plain = [policy.predict_action_chunk(f) for f in frames]
+    policy.reset()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        amp = [policy.predict_action_chunk(f) for f in frames]
+    for a, b in zip(plain, amp, strict=True):
+        assert b.dtype == torch.float32
+        torch.testing.assert_close(a, b)
+
+
 def test_graph_representation_is_translation_invariant():
     torch.manual_seed(0)
     policy = P3POPolicy(small_config(representation="graph")).eval()

@@ -206,6 +206,11 @@ def record(cfg: RecordConfig) -> Path:
             robot_type=sim.robot_type,
             use_videos=cfg.dataset.use_videos,
             depth_encoder=DepthEncoderConfig(depth_min=0.1, depth_max=sim.depth_max_m),
+            # Frames go to encoder threads while the sim renders the next ones (the second core), instead
+            # of PNGs encoded at the episode's end. LeRobot drops a frame when its queue is full: a queue
+            # that holds a whole episode never is.
+            streaming_encoding=cfg.dataset.use_videos,
+            encoder_queue_maxsize=sim.max_steps + 2,
         )
         seeds, failures, attempt = [], [], 0
         bar = tqdm(total=cfg.num_episodes, desc="recording episodes", unit="ep")

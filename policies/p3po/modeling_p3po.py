@@ -325,9 +325,12 @@ class P3POPolicy(PreTrainedPolicy):
         history position."""
         if self.training:  # eval() walks every module: ~0.15 ms, as much as a tenth of the call
             self.eval()
-        self._observe(batch)
-        history = self._frames[:, :: self.config.stride]  # (B, T, w), the newest last
-        return self.model.newest_chunk(history) * (self.action_std + EPS) + self.action_mean
+        # Full precision even under lerobot-eval's autocast (--policy.use_amp, which speeds up training):
+        # a call feeds 1-10 rows, too few for bf16 to pay for its casts (9 ms a call instead of 5 here).
+        with torch.autocast(self.kp_mean.device.type, enabled=False):
+            self._observe(batch)
+            history = self._frames[:, :: self.config.stride]  # (B, T, w), the newest last
+            return self.model.newest_chunk(history) * (self.action_std + EPS) + self.action_mean
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -318,7 +318,17 @@ class XarmLiftEnv(gym.Env):
         return rgb, depth
 
     def render(self) -> np.ndarray:
-        return self._render_rgb_depth(False)[0]
+        # lerobot-eval asks for a video frame right after each step: the observation rendered that state
+        # already (a third of an evaluation step's time here), so its frame is reused while the state is
+        # the one it shows.
+        key = self._state_key()
+        if getattr(self, "_frame_key", None) != key:
+            self._frame, self._frame_key = self._render_rgb_depth(False)[0], key
+        return self._frame.copy()
+
+    def _state_key(self) -> tuple:
+        d = self.data
+        return id(d), d.time, d.qpos.tobytes(), d.mocap_pos.tobytes(), d.mocap_quat.tobytes()
 
     def _get_obs(self) -> dict[str, np.ndarray]:
         obs = {"agent_pos": np.array([*self.eef, self.gripper_angle, *([self.wrist_yaw] if self.control_yaw else [])],
@@ -339,6 +349,7 @@ class XarmLiftEnv(gym.Env):
             if self.render_depth:
                 obs[keys.env(keys.depth)] = depth
         obs["pixels"] = pixels if len(self.cameras) > 1 else pixels[self.cameras[0]]
+        self._frame, self._frame_key = pixels[self.cameras[0]], self._state_key()  # render()'s camera
         return obs
 
     # ---- gym API -------------------------------------------------------------------------------
