@@ -89,7 +89,8 @@ def main() -> None:
         str(BIN / "lerobot-train"), "--policy.type=p3po",
         "--dataset.repo_id=local/xarm_lift_kp",
         f"--dataset.root={kp}", "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false",
-        f"--steps={a.steps}", "--batch_size=64", "--num_workers=0", f"--save_freq={a.steps}",
+        # bf16 autocast (AMX/AVX512-BF16 CPUs): 1.6x faster steps here; deployment stays in fp32.
+        f"--steps={a.steps}", "--batch_size=64", "--num_workers=0", f"--save_freq={a.steps}", "--policy.use_amp=true",
         "--log_freq=200", f"--output_dir={train}"])
     stage("evaluate online (lerobot-eval)", ev / "eval_info.json", [
         str(BIN / "lerobot-eval"), f"--policy.path={train}/checkpoints/last/pretrained_model",

@@ -372,6 +372,7 @@ def trained(tmp_path_factory):
         "--save_freq=20",
         "--log_freq=10",
         "--policy.dim_model=64",
+        "--policy.use_amp=true",  # as `make demo` trains (bf16 autocast); lerobot-eval below then runs under autocast
         f"--output_dir={out}",
     ]
     run_ok(cmd, timeout=170)
