@@ -13,6 +13,7 @@ ground-truth pixel that show the finger's own body (a MuJoCo segmentation render
 from __future__ import annotations
 
 import argparse
+import json
 import os
 
 import numpy as np
@@ -23,7 +24,7 @@ from lerobot_p3po.annotation import Annotation  # noqa: E402
 from lerobot_p3po.sims.xarm import LANDMARK_NAMES  # noqa: E402
 from lerobot_p3po.sims.xarm.env import XarmLiftEnv  # noqa: E402
 from lerobot_p3po.sims.xarm.expert import run_expert_episode  # noqa: E402
-from lerobot_p3po.tracking.classical import ClassicalTracker  # noqa: E402
+from lerobot_p3po.tracking.classical import ClassicalTracker, ClassicalTrackerOptions  # noqa: E402
 
 NAMES = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip", "right_fingertip"]
 BINS = ((0.0, 0.2), (0.2, 0.6), (0.6, 1.01))
@@ -44,6 +45,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=4)
     ap.add_argument("--first_seed", type=int, default=95000)
+    ap.add_argument("--tracker_options", default="{}", help="ClassicalTrackerOptions fields, JSON")
     a = ap.parse_args()
     sel = [LANDMARK_NAMES.index(n) for n in NAMES]
     env = XarmLiftEnv(object="[cube,box]", object_yaw_range=90, control_yaw=True)
@@ -58,7 +60,7 @@ def main() -> None:
         run_expert_episode(env, seed, MAX_STEPS, keep)
         img0, px0, _, _ = frames[0]
         ann = Annotation(points=px0.tolist(), labels=NAMES, image_size=list(img0.shape[:2]), object_ids=[0, 0, 0, 1, 2])
-        tracker = ClassicalTracker(ann)
+        tracker = ClassicalTracker(ann, ClassicalTrackerOptions(**json.loads(a.tracker_options)))
         tracker.init(img0, px0)
         for img, px, vis, body in frames[1:]:
             p, _ = tracker.track(img)
