@@ -5,8 +5,8 @@
 
 Each cell runs the real `lerobot-eval` on fixed seeds (1000, 1001, ... : disjoint from the
 training seeds 0..~40) and is cached in <out>/cells/<method>__<condition>/eval_info.json, so an
-interrupted run resumes. At the end it writes <out>/success.json, <out>/success.md (k/n) and
-<out>/success.png.
+interrupted run resumes. At the end it writes <out>/success.json, <out>/success.md (k/n, % and
+the 95% Wilson interval) and <out>/success.png (bars with those intervals).
 
 A method spec is NAME=CHECKPOINT[::extra lerobot-eval flags separated by spaces], e.g.
 `p3po_oracle=CKPT::--policy.keypoints_source=landmarks`.
@@ -22,6 +22,9 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from metaworld_table import plot_success, wilson  # noqa: E402  (the interval and plot of every table)
 
 BIN = Path(sys.executable).parent
 EVAL_SEED = 1000
@@ -118,7 +121,8 @@ def write_markdown(table: dict, path: Path) -> None:
         for m in methods:
             if cond in table[m]:
                 k, n = table[m][cond]
-                cells.append(f"{k}/{n} ({100 * k / n:.0f}%)")
+                lo, hi = wilson(k, n)
+                cells.append(f"{k}/{n} ({100 * k / n:.0f}%, {100 * lo:.0f}-{100 * hi:.0f})")
             else:
                 cells.append("-")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
@@ -126,27 +130,10 @@ def write_markdown(table: dict, path: Path) -> None:
 
 
 def plot(table: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
+    """Grouped bars per condition with 95% Wilson intervals."""
     conds = [c for c in ROWS if any(c in table[m] for m in table)]
-    methods = list(table)
-    x = np.arange(len(conds))
-    w = 0.8 / max(len(methods), 1)
-    fig, ax = plt.subplots(figsize=(1.6 * len(conds) + 2, 4))
-    for i, m in enumerate(methods):
-        vals = [100 * table[m][c][0] / table[m][c][1] if c in table[m] else np.nan for c in conds]
-        ax.bar(x + (i - (len(methods) - 1) / 2) * w, vals, w, label=m)
-    ax.set_xticks(x, [ROWS[c] for c in conds], rotation=20, ha="right", fontsize=8)
-    ax.set_ylabel("success (%)")
-    ax.set_ylim(0, 105)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))  # outside: bars reach 100%
-    ax.set_title("xArm lift: success over evaluation episodes (fixed seeds)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    cells = {(ROWS[c].replace(": ", ":\n"), m): tuple(table[m][c]) for m in table for c in conds if c in table[m]}
+    plot_success([ROWS[c].replace(": ", ":\n") for c in conds], {m: m for m in table}, cells, path, fontsize=6)
 
 
 if __name__ == "__main__":
