@@ -54,6 +54,30 @@ def test_recorded_dataset_reloads_offline_with_documented_features(recorded):
     assert last["observation.state"][3] > 0.3  # gripper closed on the cube
 
 
+def test_record_in_two_processes_gives_the_same_episodes(recorded, tmp_path):
+    """--num_workers=2: interleaved seeds (0, 2 | 1), merged by LeRobot's aggregate_datasets; the
+    seed-1 episode is frame for frame the one-process recording's."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "two"
+    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", "--dataset.repo_id=local/xarm_lift",
+             f"--dataset.root={root}", "--num_episodes=3", "--seed=0", "--num_workers=2"], cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "in 2 processes" in r.stdout and not (tmp_path / "two.workers").exists()
+    meta = json.loads((root / "meta/p3po_record.json").read_text())
+    assert meta["episode_seeds"] == [0, 2, 1]
+    two, one = LeRobotDataset("local/xarm_lift", root=root), LeRobotDataset("local/xarm_lift", root=recorded)
+    assert two.num_episodes == 3
+    a0, b0 = int(one.meta.episodes["dataset_from_index"][1]), int(two.meta.episodes["dataset_from_index"][2])
+    n = int(one.meta.episodes["length"][1])
+    assert int(two.meta.episodes["length"][2]) == n
+    for i in (0, n // 2, n - 1):
+        x, y = one[a0 + i], two[b0 + i]
+        for key in ("observation.state", "action", "observation.landmarks_px", "observation.image"):
+            np.testing.assert_array_equal(x[key].numpy(), y[key].numpy(), err_msg=f"{key} frame {i}")
+        assert int(y["episode_index"]) == 2 and int(y["frame_index"]) == i
+
+
 def test_record_refuses_to_overwrite(recorded):
     r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", "--dataset.repo_id=local/xarm_lift",
              f"--dataset.root={recorded}", "--num_episodes=1"], cwd=recorded.parent)

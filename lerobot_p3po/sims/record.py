@@ -6,7 +6,10 @@
     lerobot-p3po record --env.type=metaworld_rgbd --env.task=... --env.observation_height=224 ...
 
 Episode i is the expert's rollout from env seed `seed + j` (j counts attempts); an attempt the
-expert fails is not recorded and is logged. `observation.image`, `observation.state` and `action`
+expert fails is not recorded and is logged. `--num_workers=N` records in N processes at once
+(worker w takes seeds seed + w, seed + w + N, ...; the same episodes as one process when the expert
+never fails, worker 0's first, then worker 1's ...) and merges them with LeRobot's
+`aggregate_datasets`. `observation.image`, `observation.state` and `action`
 are what lerobot-eval feeds a policy from the same env and seed (for MetaWorld: LeRobot's wrapper,
 camera and flips; MetaWorld's own scripted expert acts). Every frame also carries the sim's
 ground-truth landmarks, and depth and calibration where the env renders them. With several xArm
@@ -22,7 +25,7 @@ import json
 import logging
 import os
 import shutil
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,7 +55,9 @@ class RecordConfig:
     dataset: DatasetRecordConfig = field(default_factory=DatasetRecordConfig)
     num_episodes: int = 30
     seed: int = 0  # env seed of the first attempt; later attempts use seed+1, seed+2, ...
-    max_failures: int = 20  # give up after this many failed expert attempts
+    max_failures: int = 20  # give up after this many failed expert attempts (per worker)
+    num_workers: int = 1  # recording processes (a core each; the video encoders share the rest)
+    seed_stride: int = 1  # attempt j uses env seed seed + j * seed_stride (set per worker by num_workers)
 
 
 @dataclass
@@ -179,17 +184,85 @@ def _frame(obs: dict, action: np.ndarray, task: str, sim: Sim) -> dict:
     return frame
 
 
-def record(cfg: RecordConfig) -> Path:
-    from lerobot.configs.video import DepthEncoderConfig
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
+def _target(cfg: RecordConfig) -> Path:
     if cfg.num_episodes < 1:
         raise P3POError(f"--num_episodes={cfg.num_episodes}: record at least one episode")
+    if cfg.num_workers < 1 or cfg.seed_stride < 1:
+        raise P3POError("--num_workers and --seed_stride must be at least 1")
     root = Path(cfg.dataset.root or Path("outputs/datasets") / cfg.dataset.repo_id)
     if root.exists():
         if not cfg.dataset.overwrite:
             raise P3POError(f"{root} already exists: choose another --dataset.root or pass --dataset.overwrite=true")
         shutil.rmtree(root)
+    return root
+
+
+_WORKER: int | None = None  # this process's worker index under --num_workers
+
+
+def _worker(cfg: RecordConfig, index: int) -> None:
+    """One recording process of --num_workers (spawned: a fresh interpreter, its own MuJoCo context)."""
+    global _WORKER
+    _WORKER = index
+    logging.basicConfig(level=logging.INFO, format=f"%(levelname)s [worker {index}] %(message)s")
+    try:
+        record(cfg)
+    except P3POError as e:
+        raise SystemExit(f"error [worker {index}]: {e}") from None
+
+
+def record_parallel(cfg: RecordConfig) -> Path:
+    """--num_workers=N: N recorders on interleaved seed streams, merged into one dataset at root."""
+    import multiprocessing
+
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    root = _target(cfg)
+    n = min(cfg.num_workers, cfg.num_episodes)
+    work = root.with_name(root.name + ".workers")  # the workers' datasets, removed once merged
+    partial = root.with_name(root.name + ".partial")
+    for d in (work, partial):
+        if d.exists():
+            log.warning("removing %s left by an interrupted run", d)
+            shutil.rmtree(d)
+    roots = [work / f"worker{w}" for w in range(n)]
+    ctx = multiprocessing.get_context("spawn")
+    procs = []
+    for w in range(n):
+        sub = replace(cfg, num_workers=1, seed=cfg.seed + w * cfg.seed_stride, seed_stride=cfg.seed_stride * n,
+                      num_episodes=cfg.num_episodes // n + (w < cfg.num_episodes % n),
+                      dataset=replace(cfg.dataset, root=str(roots[w]), overwrite=False))
+        procs.append(ctx.Process(target=_worker, args=(sub, w)))
+        procs[-1].start()
+    failed = []
+    for w, proc in enumerate(procs):
+        proc.join()
+        if proc.exitcode != 0:
+            failed.append(w)
+    if failed:
+        raise P3POError(f"recording worker(s) {failed} failed: see their messages above; nothing was written to {root}")
+    aggregate_datasets([cfg.dataset.repo_id] * n, cfg.dataset.repo_id, roots=roots, aggr_root=partial)
+    metas = [json.loads((r / RECORD_META).read_text()) for r in roots]
+    meta = metas[0] | {"episode_seeds": [s for m in metas for s in m["episode_seeds"]],
+                       "failed_seeds": [s for m in metas for s in m["failed_seeds"]]}
+    meta["env"] = asdict(cfg.env) | {"type": cfg.env.type}
+    meta["env"].pop("features", None)
+    meta["env"].pop("features_map", None)
+    (partial / RECORD_META).write_text(json.dumps(meta, indent=2) + "\n")
+    partial.rename(root)
+    shutil.rmtree(work)
+    print(f"recorded {len(meta['episode_seeds'])} episodes ({len(meta['failed_seeds'])} expert failures skipped) "
+          f"in {n} processes -> {root}")
+    return root
+
+
+def record(cfg: RecordConfig) -> Path:
+    from lerobot.configs.video import DepthEncoderConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    if cfg.num_workers > 1:
+        return record_parallel(cfg)
+    root = _target(cfg)
     sim = open_sim(cfg.env)
     env = sim.env
     partial = root.with_name(root.name + ".partial")
@@ -213,9 +286,10 @@ def record(cfg: RecordConfig) -> Path:
             encoder_queue_maxsize=sim.max_steps + 2,
         )
         seeds, failures, attempt = [], [], 0
-        bar = tqdm(total=cfg.num_episodes, desc="recording episodes", unit="ep")
+        tag = "" if _WORKER is None else f" (worker {_WORKER})"
+        bar = tqdm(total=cfg.num_episodes, desc=f"recording episodes{tag}", unit="ep", position=_WORKER or 0)
         while len(seeds) < cfg.num_episodes:
-            seed = cfg.seed + attempt
+            seed = cfg.seed + attempt * cfg.seed_stride
             attempt += 1
             ok, steps = sim.run_expert_episode(
                 env, seed, sim.max_steps,
