@@ -92,6 +92,10 @@ def test_record_bad_variant_is_one_line(tmp_path):
              "--env.cube_half_size=0.5", "--num_episodes=1"], cwd=tmp_path)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "cube_half_size" in r.stderr and not (tmp_path / "x").exists()
+    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", f"--dataset.root={tmp_path / 'x'}",
+             "--num_workers=0"], cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "error: --num_workers and --seed_stride must be at least 1"]
 
 
 @pytest.mark.slow
