@@ -197,6 +197,14 @@ def _target(cfg: RecordConfig) -> Path:
     return root
 
 
+def _write_meta(root: Path, cfg: RecordConfig, seeds: list[int], failures: list[int], names: list[str]) -> None:
+    env = asdict(cfg.env) | {"type": cfg.env.type}
+    env.pop("features", None)
+    env.pop("features_map", None)
+    meta = {"env": env, "episode_seeds": seeds, "failed_seeds": failures, "landmark_names": names}
+    (root / RECORD_META).write_text(json.dumps(meta, indent=2) + "\n")
+
+
 _WORKER: int | None = None  # this process's worker index under --num_workers
 
 
@@ -243,16 +251,12 @@ def record_parallel(cfg: RecordConfig) -> Path:
         raise P3POError(f"recording worker(s) {failed} failed: see their messages above; nothing was written to {root}")
     aggregate_datasets([cfg.dataset.repo_id] * n, cfg.dataset.repo_id, roots=roots, aggr_root=partial)
     metas = [json.loads((r / RECORD_META).read_text()) for r in roots]
-    meta = metas[0] | {"episode_seeds": [s for m in metas for s in m["episode_seeds"]],
-                       "failed_seeds": [s for m in metas for s in m["failed_seeds"]]}
-    meta["env"] = asdict(cfg.env) | {"type": cfg.env.type}
-    meta["env"].pop("features", None)
-    meta["env"].pop("features_map", None)
-    (partial / RECORD_META).write_text(json.dumps(meta, indent=2) + "\n")
+    seeds = [s for m in metas for s in m["episode_seeds"]]
+    failures = [s for m in metas for s in m["failed_seeds"]]
+    _write_meta(partial, cfg, seeds, failures, metas[0]["landmark_names"])
     partial.rename(root)
     shutil.rmtree(work)
-    print(f"recorded {len(meta['episode_seeds'])} episodes ({len(meta['failed_seeds'])} expert failures skipped) "
-          f"in {n} processes -> {root}")
+    print(f"recorded {len(seeds)} episodes ({len(failures)} expert failures skipped) in {n} processes -> {root}")
     return root
 
 
@@ -311,11 +315,7 @@ def record(cfg: RecordConfig) -> Path:
         ds.finalize()
     finally:
         env.close()
-    meta = {"env": asdict(cfg.env) | {"type": cfg.env.type}, "episode_seeds": seeds, "failed_seeds": failures,
-            "landmark_names": list(sim.landmark_names)}
-    meta["env"].pop("features", None)
-    meta["env"].pop("features_map", None)
-    (partial / RECORD_META).write_text(json.dumps(meta, indent=2) + "\n")
+    _write_meta(partial, cfg, seeds, failures, list(sim.landmark_names))
     partial.rename(root)
     print(f"recorded {len(seeds)} episodes ({len(failures)} expert failures skipped) -> {root}")
     return root

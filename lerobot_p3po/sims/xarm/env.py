@@ -349,7 +349,7 @@ class XarmLiftEnv(gym.Env):
             if self.render_depth:
                 obs[keys.env(keys.depth)] = depth
         obs["pixels"] = pixels if len(self.cameras) > 1 else pixels[self.cameras[0]]
-        self._frame, self._frame_key = pixels[self.cameras[0]], self._state_key()  # render()'s camera
+        self._frame, self._frame_key = pixels[self.cameras[0]].copy(), self._state_key()  # render()'s camera
         return obs
 
     # ---- gym API -------------------------------------------------------------------------------
