@@ -205,16 +205,17 @@ def _write_meta(root: Path, cfg: RecordConfig, seeds: list[int], failures: list[
     (root / RECORD_META).write_text(json.dumps(meta, indent=2) + "\n")
 
 
-_WORKER: int | None = None  # this process's worker index under --num_workers
+def _remove_leftover(d: Path) -> None:
+    if d.exists():
+        log.warning("removing %s left by an interrupted run", d)
+        shutil.rmtree(d)
 
 
 def _worker(cfg: RecordConfig, index: int) -> None:
     """One recording process of --num_workers (spawned: a fresh interpreter, its own MuJoCo context)."""
-    global _WORKER
-    _WORKER = index
     logging.basicConfig(level=logging.INFO, format=f"%(levelname)s [worker {index}] %(message)s")
     try:
-        record(cfg)
+        record(cfg, worker=index)
     except P3POError as e:
         raise SystemExit(f"error [worker {index}]: {e}") from None
 
@@ -229,10 +230,8 @@ def record_parallel(cfg: RecordConfig) -> Path:
     n = min(cfg.num_workers, cfg.num_episodes)
     work = root.with_name(root.name + ".workers")  # the workers' datasets, removed once merged
     partial = root.with_name(root.name + ".partial")
-    for d in (work, partial):
-        if d.exists():
-            log.warning("removing %s left by an interrupted run", d)
-            shutil.rmtree(d)
+    _remove_leftover(work)
+    _remove_leftover(partial)
     roots = [work / f"worker{w}" for w in range(n)]
     ctx = multiprocessing.get_context("spawn")
     procs = []
@@ -260,7 +259,9 @@ def record_parallel(cfg: RecordConfig) -> Path:
     return root
 
 
-def record(cfg: RecordConfig) -> Path:
+def record(cfg: RecordConfig, worker: int | None = None) -> Path:
+    """Records cfg.num_episodes expert episodes at the dataset root; `worker`: this process's index
+    under --num_workers (labels its progress bar)."""
     from lerobot.configs.video import DepthEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -270,9 +271,7 @@ def record(cfg: RecordConfig) -> Path:
     sim = open_sim(cfg.env)
     env = sim.env
     partial = root.with_name(root.name + ".partial")
-    if partial.exists():
-        log.warning("removing %s left by an interrupted run", partial)
-        shutil.rmtree(partial)
+    _remove_leftover(partial)
     partial.parent.mkdir(parents=True, exist_ok=True)
     try:
         ds = LeRobotDataset.create(
@@ -290,8 +289,8 @@ def record(cfg: RecordConfig) -> Path:
             encoder_queue_maxsize=sim.max_steps + 2,
         )
         seeds, failures, attempt = [], [], 0
-        tag = "" if _WORKER is None else f" (worker {_WORKER})"
-        bar = tqdm(total=cfg.num_episodes, desc=f"recording episodes{tag}", unit="ep", position=_WORKER or 0)
+        tag = "" if worker is None else f" (worker {worker})"
+        bar = tqdm(total=cfg.num_episodes, desc=f"recording episodes{tag}", unit="ep", position=worker or 0)
         while len(seeds) < cfg.num_episodes:
             seed = cfg.seed + attempt * cfg.seed_stride
             attempt += 1
