@@ -9,7 +9,7 @@
 # Every SAVE steps a checkpoint is kept; `curve` evaluates each on CURVE_EPISODES seeds from 1000 (the
 # learning curve), `final` the last one on every lift condition of benchmarks/success_table.py (30
 # episodes each, seeds from 1000, as P3-PO's table), cached in $OUT/success/cells.
-#   METHODS="act diffusion"   STEPS=24000  SAVE=5000  STAGES=record,train,curve,final
+#   METHODS="act diffusion"   STEPS=(per method)  SAVE=(per method)  STAGES=record,train,curve,final
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -17,8 +17,10 @@ PY=.venv/bin/python
 OUT=${BENCH_OUT:-benchmarks/out/baselines}
 DATA=${BASELINE_DATA:-benchmarks/out/baselines}  # the 96 px demonstrations, shared by every training seed
 METHODS=${METHODS:-act}
-STEPS=${STEPS:-24000}  # ~2 h at the 3.4 steps/s measured here (the issue's budget)
-SAVE=${SAVE:-5000}
+# About 2 h of training each (the issue's budget), from the rates measured here: ACT 3.4 steps/s,
+# Diffusion 0.85 s a step (batch 32, bf16 autocast; 1.1 s in fp32).
+steps() { case $1 in act) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
+save() { case $1 in act) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
 CURVE_EPISODES=${CURVE_EPISODES:-10}
 STAGES=${STAGES:-record,train,curve,final}
 SEED=${TRAIN_SEED:-1000}  # the training seed (lerobot-train --seed); 1000 is LeRobot's default
@@ -37,7 +39,8 @@ fi
 # The policies' sizes. ACT: LeRobot's architecture, narrower (dim 128, 2 encoder + 1 decoder layers), no
 # VAE (one expert, one mode), chunk 20 with temporal ensembling (re-planned every step, as P3-PO), and
 # lr 1e-4 for a backbone trained from scratch (LeRobot's 1e-5 suits a pretrained one). Diffusion:
-# LeRobot's UNet at a quarter of its widths, DDIM with 10 inference steps (CPU evaluation).
+# LeRobot's UNet at a quarter of its widths, two observation frames, DDIM with 10 inference steps (CPU
+# evaluation), batch 32 in bf16 autocast (38 samples/s against 30 at batch 16; fp32 25).
 flags() {
   case $1 in
     act) echo --policy.type=act --policy.pretrained_backbone_weights=null --policy.dim_model=128 \
@@ -47,28 +50,29 @@ flags() {
     diffusion) echo --policy.type=diffusion --policy.pretrained_backbone_weights=null \
       --policy.down_dims='[128,256,512]' --policy.crop_shape='[84,84]' --policy.noise_scheduler_type=DDIM \
       --policy.use_group_norm=true --policy.num_inference_steps=10 --policy.n_obs_steps=2 --policy.horizon=16 --policy.n_action_steps=8 \
-      --batch_size=32 ;;
+      --policy.use_amp=true --batch_size=32 ;;
   esac
 }
 
 CK=checkpoints/last/pretrained_model
 for m in $METHODS; do
   d="$OUT/train_$m"
+  STEPS_M=$(steps "$m")
   if has train; then
     last=$(cat "$d/checkpoints/last/training_state/training_step.json" 2>/dev/null | $PY -c \
       'import json,sys; print(json.load(sys.stdin)["step"])' 2>/dev/null || echo 0)
-    if [ "$last" -lt "$STEPS" ]; then
+    if [ "$last" -lt "$STEPS_M" ]; then
       if [ -d "$d/checkpoints/last" ]; then
-        echo "[baselines] $m: resuming at step $last of $STEPS"
-        $BIN/lerobot-train --config_path="$d/$CK/train_config.json" --resume=true --steps="$STEPS" \
+        echo "[baselines] $m: resuming at step $last of $STEPS_M"
+        $BIN/lerobot-train --config_path="$d/$CK/train_config.json" --resume=true --steps="$STEPS_M" \
           >> "$OUT/train_$m.log" 2>&1
       else
         rm -rf "$d"
-        echo "[baselines] $m: training $STEPS steps"
+        echo "[baselines] $m: training $STEPS_M steps"
         # shellcheck disable=SC2046
         $BIN/lerobot-train $(flags "$m") --dataset.repo_id=local/xarm_lift_96_rgb --dataset.root="$DATA/xarm_lift_96_rgb" \
           --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --seed="$SEED" \
-          --steps="$STEPS" --save_freq="$SAVE" --log_freq=250 --output_dir="$d" > "$OUT/train_$m.log" 2>&1
+          --steps="$STEPS_M" --save_freq="$(save "$m")" --log_freq=250 --output_dir="$d" > "$OUT/train_$m.log" 2>&1
       fi
     fi
   fi
