@@ -9,7 +9,7 @@
 # Every SAVE steps a checkpoint is kept; `curve` evaluates each on CURVE_EPISODES seeds from 1000 (the
 # learning curve), `final` the last one on every lift condition of benchmarks/success_table.py (30
 # episodes each, seeds from 1000, as P3-PO's table), cached in $OUT/success/cells.
-#   METHODS="act diffusion"   STEPS=(per method)  SAVE=(per method)  STAGES=record,train,curve,final
+#   METHODS="act diffusion act_rgbd"   STEPS=(per method)  SAVE=(per method)  STAGES=record,train,curve,final
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -19,8 +19,8 @@ DATA=${BASELINE_DATA:-benchmarks/out/baselines}  # the 96 px demonstrations, sha
 METHODS=${METHODS:-act}
 # About 2 h of training each (the issue's budget), from the rates measured here: ACT 3.4 steps/s,
 # Diffusion 0.85 s a step (batch 32, bf16 autocast; 1.1 s in fp32).
-steps() { case $1 in act) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
-save() { case $1 in act) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
+steps() { case $1 in act|act_rgbd) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
+save() { case $1 in act|act_rgbd) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
 CURVE_EPISODES=${CURVE_EPISODES:-10}
 STAGES=${STAGES:-record,train,curve,final}
 SEED=${TRAIN_SEED:-1000}  # the training seed (lerobot-train --seed); 1000 is LeRobot's default
@@ -34,7 +34,19 @@ if has record; then
     --dataset.root="$DATA/xarm_lift_96" --num_episodes=30 --seed=0 > "$DATA/record.log" 2>&1
   # ACT and Diffusion take every numeric observation.* column as state: keep RGB, state and action only.
   [ -d "$DATA/xarm_lift_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_96" "$DATA/xarm_lift_96_rgb"
+  if [[ " $METHODS " == *" act_rgbd "* ]]; then  # the same seeds with depth, the depth as a second camera
+    [ -d "$DATA/xarm_lift_96_depth" ] || $BIN/lerobot-p3po record "${ENV96[@]}" --env.render_depth=true \
+      --dataset.repo_id=local/xarm_lift_96_depth --dataset.root="$DATA/xarm_lift_96_depth" --num_episodes=30 --seed=0 \
+      > "$DATA/record_depth.log" 2>&1
+    [ -d "$DATA/xarm_lift_96_rgbd" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_96_depth" \
+      "$DATA/xarm_lift_96_rgbd" --depth_image
+  fi
 fi
+# What each method trains on and is evaluated in. act_rgbd: the paper's RGB-D image baseline, LeRobot's
+# ACT given the depth as a second camera (observation.images.depth, 3 grey channels; its backbone is
+# shared across cameras, as LeRobot's ACT does).
+data_of() { case $1 in act_rgbd) echo xarm_lift_96_rgbd ;; *) echo xarm_lift_96_rgb ;; esac; }
+env_of() { case $1 in act_rgbd) echo "${ENV96[*]} --env.depth_image=true" ;; *) echo "${ENV96[*]}" ;; esac; }
 
 # The policies' sizes. ACT: LeRobot's architecture, narrower (dim 128, 2 encoder + 1 decoder layers), no
 # VAE (one expert, one mode), chunk 20 with temporal ensembling (re-planned every step, as P3-PO), and
@@ -43,7 +55,7 @@ fi
 # evaluation), batch 32 in bf16 autocast (38 samples/s against 30 at batch 16; fp32 25).
 flags() {
   case $1 in
-    act) echo --policy.type=act --policy.pretrained_backbone_weights=null --policy.dim_model=128 \
+    act|act_rgbd) echo --policy.type=act --policy.pretrained_backbone_weights=null --policy.dim_model=128 \
       --policy.n_heads=8 --policy.dim_feedforward=512 --policy.n_encoder_layers=2 --policy.n_decoder_layers=1 \
       --policy.use_vae=false --policy.chunk_size=20 --policy.n_action_steps=1 --policy.temporal_ensemble_coeff=0.01 \
       --policy.optimizer_lr=1e-4 --policy.optimizer_lr_backbone=1e-4 --batch_size=8 ;;
@@ -70,7 +82,7 @@ for m in $METHODS; do
         rm -rf "$d"
         echo "[baselines] $m: training $STEPS_M steps"
         # shellcheck disable=SC2046
-        $BIN/lerobot-train $(flags "$m") --dataset.repo_id=local/xarm_lift_96_rgb --dataset.root="$DATA/xarm_lift_96_rgb" \
+        $BIN/lerobot-train $(flags "$m") --dataset.repo_id="local/$(data_of "$m")" --dataset.root="$DATA/$(data_of "$m")" \
           --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --seed="$SEED" \
           --steps="$STEPS_M" --save_freq="$(save "$m")" --log_freq=250 --output_dir="$d" > "$OUT/train_$m.log" 2>&1
       fi
@@ -84,13 +96,14 @@ for m in $METHODS; do
       [ -f "$e/eval_info.json" ] && continue
       rm -rf "$e"
       echo "[baselines] $m: evaluating step $step on $CURVE_EPISODES episodes"
-      $BIN/lerobot-eval --policy.path="$ck/pretrained_model" "${ENV96[@]}" --eval.n_episodes="$CURVE_EPISODES" \
+      # shellcheck disable=SC2046
+      $BIN/lerobot-eval --policy.path="$ck/pretrained_model" $(env_of "$m") --eval.n_episodes="$CURVE_EPISODES" \
         --eval.batch_size=1 --seed=1000 --policy.device=cpu --output_dir="$e" > "$e.log" 2>&1
     done
   fi
   if has final && [ -d "$d/$CK" ]; then  # two cells at once, one core each
     OMP_NUM_THREADS=1 $PY benchmarks/success_table.py --out "$OUT/success" --jobs 2 --n_episodes=30 \
-      --methods "${m}_converged=$d/$CK::${ENV96[*]:1}"
+      --methods "${m}_converged=$d/$CK::$(env_of "$m" | cut -d' ' -f2-)"
   fi
 done
 $PY - "$OUT" <<'EOF'

@@ -236,3 +236,37 @@ def test_second_camera(env):
     assert "observation.image" in env_to_policy_features(XarmEnv())
     with pytest.raises(Exception, match="name each camera once, from front, side"):
         XarmEnv(cameras=["front", "top"])
+
+
+def test_depth_as_a_second_camera(env):
+    """--env.depth_image=true (the RGB-D image baseline): `pixels` holds the one-camera env's RGB and
+    its depth as a 3-channel grey image, linear over DEPTH_IMAGE_RANGE_M, so LeRobot makes them
+    observation.images.front and observation.images.depth."""
+    from lerobot.envs.utils import env_to_policy_features
+
+    from lerobot_p3po.sims.xarm import XarmEnv
+    from lerobot_p3po.sims.xarm.env import DEPTH_IMAGE_RANGE_M, depth_image
+
+    rgbd = XarmLiftEnv(depth_image=True)
+    try:
+        obs, _ = rgbd.reset(seed=0)
+        one, _ = env.reset(seed=0)
+        assert list(obs["pixels"]) == ["front", "depth"] and rgbd.observation_space.contains(obs)
+        np.testing.assert_array_equal(obs["pixels"]["front"], one["pixels"])
+        img = obs["pixels"]["depth"]
+        assert img.dtype == np.uint8 and (img == img[..., :1]).all()
+        near, far = DEPTH_IMAGE_RANGE_M
+        d = one["depth"][..., 0]
+        inside = (d > near + 0.01) & (d < far - 0.01)
+        assert inside.mean() > 0.3  # the table and the arm are in range, not a blank image
+        np.testing.assert_allclose(img[..., 0][inside] / 255.0 * (far - near) + near, d[inside], atol=0.003)
+        assert (img[d >= far] == 255).all() and (img[d <= near] == 0).all()
+    finally:
+        rgbd.close()
+    assert depth_image(np.full((2, 3, 1), 1.0, np.float32)).shape == (2, 3, 3)
+    feats = env_to_policy_features(XarmEnv(depth_image=True))
+    assert feats["observation.images.depth"].shape == (3, 224, 224) and "observation.images.front" in feats
+    with pytest.raises(Exception, match="use one --env.cameras"):
+        XarmEnv(depth_image=True, cameras=["front", "side"])
+    with pytest.raises(SceneError, match="use one camera"):
+        XarmLiftEnv(depth_image=True, cameras=["front", "side"])

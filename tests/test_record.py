@@ -96,19 +96,47 @@ def test_record_bad_variant_is_one_line(tmp_path):
              "--num_workers=0"], cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         "error: --num_workers and --seed_stride must be at least 1"]
+    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", f"--dataset.root={tmp_path / 'x'}",
+             "--env.depth_image=true", "--num_episodes=1"], cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "--env.depth_image=true is a view for image policies" in r.stderr and not (tmp_path / "x").exists()
 
 
 @pytest.mark.slow
-def test_lerobot_train_and_eval_run_on_the_xarm_env(tmp_path):
-    """A small ACT trained two steps with the real lerobot-train, then the real lerobot-eval
-    --env.type=xarm runs one (short) episode in our sim."""
-    root = tmp_path / "rgb"
-    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", "--env.render_depth=false",
-             "--dataset.repo_id=local/rgb", f"--dataset.root={root}", "--num_episodes=1"], cwd=tmp_path)
-    assert r.returncode == 0, r.stderr[-2000:]
+def test_image_baseline_datasets_and_rgbd_act_train_and_eval(recorded, tmp_path):
+    """The image baselines' sets (benchmarks/make_image_dataset.py): RGB + state only, and RGB-D with
+    the depth as a second camera made by the env's own depth_image; a small ACT trained two steps on
+    the RGB-D set with the real lerobot-train, then the real lerobot-eval --env.type=xarm
+    --env.depth_image=true runs one (short) episode in our sim."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_p3po.sims.xarm import XarmLiftEnv
+    from lerobot_p3po.sims.xarm.env import depth_image
+
+    script = Path(__file__).parents[1] / "benchmarks" / "make_image_dataset.py"
+    for flags, name in (([], "rgb"), (["--depth_image"], "rgbd")):
+        r = run([BIN / "python", script, recorded, tmp_path / name, *flags], cwd=tmp_path)
+        assert r.returncode == 0, r.stderr[-3000:]
+    rgb = json.loads((tmp_path / "rgb" / "meta" / "info.json").read_text())["features"]
+    assert "observation.image" in rgb and not any(k.startswith(("observation.depth", "observation.landmarks"))
+                                                   for k in rgb)
+    ds = LeRobotDataset("local/xarm_lift_rgbd", root=tmp_path / "rgbd")
+    assert {k for k in ds.meta.features if k.startswith("observation.")} == {
+        "observation.images.front", "observation.images.depth", "observation.state"}
+    assert ds.meta.total_episodes == 2 and ds.meta.total_frames == LeRobotDataset(
+        "local/xarm_lift", root=recorded).meta.total_frames
+    env = XarmLiftEnv(depth_image=True)
+    try:
+        obs, _ = env.reset(seed=0)
+    finally:
+        env.close()
+    np.testing.assert_array_equal(obs["pixels"]["depth"], depth_image(obs["depth"]))
+    first = (ds[0]["observation.images.depth"].numpy().transpose(1, 2, 0) * 255).round()
+    assert np.abs(first - obs["pixels"]["depth"]).mean() < 2.0  # a video round trip of the same frame
+
     out = tmp_path / "act"
-    r = run([str(BIN / "lerobot-train"), "--policy.type=act", "--dataset.repo_id=local/rgb",
-             f"--dataset.root={root}", "--policy.device=cpu", "--policy.push_to_hub=false",
+    r = run([str(BIN / "lerobot-train"), "--policy.type=act", "--dataset.repo_id=local/xarm_lift_rgbd",
+             f"--dataset.root={tmp_path / 'rgbd'}", "--policy.device=cpu", "--policy.push_to_hub=false",
              "--wandb.enable=false", "--policy.pretrained_backbone_weights=null", "--policy.dim_model=32",
              "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1", "--policy.dim_feedforward=64",
              "--policy.use_vae=false", "--policy.chunk_size=5", "--policy.n_action_steps=5",
@@ -116,8 +144,8 @@ def test_lerobot_train_and_eval_run_on_the_xarm_env(tmp_path):
              f"--output_dir={out}"], cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
-    r = run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=xarm", "--env.episode_length=12",
-             "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
+    r = run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=xarm", "--env.depth_image=true",
+             "--env.episode_length=12", "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
              f"--output_dir={tmp_path / 'eval'}"], cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())

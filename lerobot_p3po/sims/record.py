@@ -92,6 +92,9 @@ def open_sim(env_cfg: EnvConfig) -> Sim:
     if isinstance(env_cfg, XarmEnv):
         env_cfg.use_gl_backend()  # before MuJoCo is imported
         env_cfg.check_task()
+        if env_cfg.depth_image:
+            raise P3POError("--env.depth_image=true is a view for image policies, not recorded: record the depth "
+                            "(observation.depth, the default) and convert it with xarm.env.depth_image")
         from lerobot_p3po.sims.xarm.env import XarmLiftEnv
         from lerobot_p3po.sims.xarm.expert import run_expert_episode
         from lerobot_p3po.sims.xarm.place import XarmPlaceEnv

@@ -37,6 +37,9 @@ class XarmEnv(EnvConfig):
     # table's far end). One: `observation.image` as always; several ('[front,side]'):
     # `observation.images.<name>` each, with its depth and calibration (lerobot_p3po.cameras).
     cameras: list[str] = field(default_factory=lambda: ["front"])
+    # For image policies (ACT, Diffusion): the camera's depth as a second 3-channel image
+    # (env.depth_image), `observation.images.depth` beside `observation.images.front`.
+    depth_image: bool = False
     # The object (objects.py): a shape, or a list that each episode draws one from ('[cube,box]').
     object: str = "cube"  # cube | box | cylinder | prism | capsule
     cube_rgba: list[float] | None = None  # the object's [r, g, b, a] in [0, 1], any shape; None = teal
@@ -74,10 +77,13 @@ class XarmEnv(EnvConfig):
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if not self.cameras or unknown or len(set(self.cameras)) != len(self.cameras):
             raise P3POError(f"--env.cameras={self.cameras}: name each camera once, from {', '.join(CAMERAS)}")
-        if len(self.cameras) == 1:
+        if self.depth_image and len(self.cameras) > 1:
+            raise P3POError("--env.depth_image=true gives one camera's depth as an image: use one --env.cameras")
+        views = list(self.cameras) + (["depth"] if self.depth_image else [])
+        if len(views) == 1:
             self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3))
         else:  # LeRobot's multi-camera convention: pixels/<name> -> observation.images.<name>
-            for c in self.cameras:
+            for c in views:
                 self.features[f"pixels/{c}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3))
                 self.features_map[f"pixels/{c}"] = camera_key(c, several=True)
         n = 5 if self.control_yaw else 4
@@ -114,6 +120,7 @@ class XarmEnv(EnvConfig):
             "observation_width": self.observation_width,
             "render_depth": self.render_depth,
             "cameras": list(self.cameras),
+            "depth_image": self.depth_image,
             "cube_rgba": self.cube_rgba,
             "cube_half_size": self.cube_half_size,
             "object": self.object,

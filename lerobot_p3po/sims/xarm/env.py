@@ -17,6 +17,10 @@ Observations (dict):
   landmarks_3d       (3L,) float32     ground-truth landmark positions in the camera frame (m, OpenCV
                                        axes), visible or not: the keypoint oracle's input
 
+For image policies (LeRobot's ACT, Diffusion: a camera is a 3-channel image through their
+backbone), `depth_image=True` gives the depth as a second camera: `pixels` is then the dict
+{"front": RGB, "depth": depth_image(depth)} (`observation.images.front`, `observation.images.depth`).
+
 Several cameras (`cameras=["front", "side"]`): `pixels` is a dict {name: RGB} (LeRobot makes it
 `observation.images.<name>`), and each camera's depth, calibration and landmarks come under
 `images.<name>_depth`, `camera_intrinsics.<name>`, `camera_extrinsics.<name>`, `landmarks_px.<name>`,
@@ -55,6 +59,20 @@ from lerobot_p3po.sims.xarm.scene import (
 # point ON its finger's surface near the tip (the scene's own `ee` sites lie inside the finger
 # meshes, so the depth test would call them hidden by their own finger on most frames): see
 # _finger_surface_points.
+# The depth-as-image range: the xArm scene's table, cube and arm lie 0.55-1.4 m from camera0 (the
+# background 4 m): 1.5 m is white, ~4 mm per grey level.
+DEPTH_IMAGE_RANGE_M = (0.5, 1.5)
+
+
+def depth_image(depth: np.ndarray, near: float = DEPTH_IMAGE_RANGE_M[0], far: float = DEPTH_IMAGE_RANGE_M[1]
+                ) -> np.ndarray:
+    """(H, W[, 1]) metric depth -> (H, W, 3) uint8, linear over [near, far], the grey repeated in each
+    channel: the depth as the RGB image an image policy's backbone takes."""
+    d = np.asarray(depth, np.float32).reshape(*np.shape(depth)[:2])
+    g = np.round(np.clip((d - near) / (far - near), 0.0, 1.0) * 255.0).astype(np.uint8)
+    return np.repeat(g[..., None], 3, axis=-1)
+
+
 LANDMARK_NAMES = (
     "object_top_center",
     "object_top_corner_pp",
@@ -107,6 +125,7 @@ class XarmLiftEnv(gym.Env):
         render_mode: str = "rgb_array",
         cameras: list[str] | tuple[str, ...] = ("front",),
         scene: dict | None = None,
+        depth_image: bool = False,
     ):
         # Unset variants keep SceneOptions' defaults (the scene's own cube).
         variants = {"image_height": observation_height, "image_width": observation_width,
@@ -139,6 +158,9 @@ class XarmLiftEnv(gym.Env):
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if not self.cameras or unknown or len(set(self.cameras)) != len(self.cameras):
             raise SceneError(f"cameras={list(self.cameras)}: name each camera once, from {', '.join(CAMERAS)}")
+        if depth_image and len(self.cameras) > 1:
+            raise SceneError("depth_image=True gives one camera's depth as an image: use one camera")
+        self.depth_image = bool(depth_image)
         self._renderer: mujoco.Renderer | None = None
         self.gripper_rotation = np.array([0.0, 1.0, 0.0, 0.0])  # fingers down (wrist yaw 0)
         self._rest_rotation = np.diag([1.0, -1.0, -1.0])  # that quaternion as a matrix
@@ -152,8 +174,8 @@ class XarmLiftEnv(gym.Env):
         n_act = 5 if self.control_yaw else 4
         box = gym.spaces.Box
         rgb = box(0, 255, (h, w, 3), np.uint8)
-        several = len(self.cameras) > 1
-        spaces = {"pixels": gym.spaces.Dict({c: rgb for c in self.cameras}) if several else rgb,
+        views = {c: rgb for c in self.cameras} | ({"depth": rgb} if self.depth_image else {})
+        spaces = {"pixels": gym.spaces.Dict(views) if len(views) > 1 else rgb,
                   "agent_pos": box(-10.0, 10.0, (n_act,), np.float32)}
         for c in self.cameras:
             keys = self.obs_keys(c)
@@ -348,7 +370,9 @@ class XarmLiftEnv(gym.Env):
             }
             if self.render_depth:
                 obs[keys.env(keys.depth)] = depth
-        obs["pixels"] = pixels if len(self.cameras) > 1 else pixels[self.cameras[0]]
+        if self.depth_image:
+            pixels["depth"] = depth_image(depth)
+        obs["pixels"] = pixels if len(pixels) > 1 else pixels[self.cameras[0]]
         self._frame, self._frame_key = pixels[self.cameras[0]].copy(), self._state_key()  # render()'s camera
         return obs
 
