@@ -49,7 +49,8 @@ class PipelineSettings:
     # the correspondence every `redetect_every` frames (0: never) and restarted where it is found,
     # if it matches at least `redetect_score` of its first-frame score (backends that report scores
     # and can restart an object: the classical ones). It recovers objects that jumped (MetaWorld's
-    # reset frame shows some where the previous episode had them), left the view, or were lost.
+    # reset frame shows some where the previous episode had them), left the view, or were lost. The
+    # first look is at once for an object the tracker lost, after `redetect_every` frames otherwise.
     redetect_every: int = 5
     redetect_score: float = 0.8
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
@@ -105,10 +106,18 @@ class KeypointPipeline:
         groups = self.tracker.groups
         for g, idx in enumerate(groups):
             self._lost[g] = self._lost[g] + 1 if not vis[idx].any() else 0
+        # Due: an object the tracker says it lost (could not place) at once, then every `every` frames;
+        # one it still places with all its points hidden only after `every` such frames: an occlusion,
+        # or a part whose look changes (a finger swinging out from behind the palm), usually passes,
+        # and a match elsewhere in the image is then more often another object than this one.
+        # Never a flat group (nothing to match).
         every = self.settings.redetect_every
-        # Due: lost for 1, 1 + every, 1 + 2 every ... frames; never a flat group (nothing to match).
-        due = [g for g, n in enumerate(self._lost)
-               if n and (n - 1) % every == 0 and np.isfinite(self._first_scores[g])]
+        held = getattr(self.tracker, "lost", None)
+        due = []
+        for g, n in enumerate(self._lost):
+            start = 1 if held is None or held[g] else every
+            if n >= start and (n - start) % every == 0 and np.isfinite(self._first_scores[g]):
+                due.append(g)
         if not due:
             return
         found = np.asarray(self.correspondence(rgb), np.float32).reshape(-1, 2)

@@ -87,8 +87,9 @@ def test_tracker_holds_points_when_the_object_vanishes(reference, in_domain):
     tracker.track(ep["rgb"][1])
     blank = np.full_like(ep["rgb"][0], 128)  # everything gone: no point may jump
     before = tracker.points.copy()
+    assert not tracker.lost.any()
     p, v = tracker.track(blank)
-    assert not v.any()
+    assert not v.any() and tracker.lost.all()  # every object lost (the pipeline looks for them at once)
     assert np.abs(p - before).max() < 3.5
 
 
@@ -176,3 +177,29 @@ def test_a_recoloured_object_is_found_near_where_it_was_not_on_a_far_lookalike()
     new = squares([((66, 66), (200, 40, 40)), ((26, 28), (230, 200, 40))])  # a far red one, a near yellow one
     found = ClassicalCorrespondence(ann)(new)
     assert np.abs(found - (pts + [6, 4])).max() < 1.5, found
+
+
+def test_redetection_waits_while_an_object_it_still_places_has_its_points_covered():
+    """A thing passes in front of the point of an object the tracker still places (its template is
+    mostly seen), beside a look-alike. The pipeline does not re-detect at once (the correspondence
+    would pick the uncovered look-alike): the point is back on its own object when the cover leaves."""
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+
+    def scene(cover=False):
+        img = np.full((96, 160, 3), 128, np.uint8)
+        for x in (16, 100):  # the object and its look-alike: red squares with a white dot
+            img[20:56, x : x + 36] = (200, 60, 60)
+            img[24:28, x + 4 : x + 8] = 255
+        if cover:  # a blue block over the dot (the point's patch), a fifth of the square
+            img[16:36, 14:32] = (30, 30, 160)
+        return img
+
+    pts = np.array([[22, 26]], np.float32)
+    ann = Annotation(points=pts.tolist(), labels=["corner"], image_size=[96, 160], image=scene())
+    pipe = KeypointPipeline(ann, PipelineSettings(depth="none"))
+    out = [pipe(scene(), None, None)]
+    for f in [scene(cover=True)] * 3 + [scene()] * 3:
+        out.append(pipe(f, None, None))
+        assert not pipe.tracker.lost[0]  # the tracker still places the object...
+    assert not out[1].visible[0]  # ...with its point covered: flagged hidden
+    assert np.abs(out[-1].points_2d[0] - pts[0]).max() < 1.5 and out[-1].visible[0]

@@ -258,7 +258,7 @@ def test_landmark_oracle_reads_metaworlds_ground_truth():
 
 def test_redetection_recovers_the_goal_marker_that_jumps_after_the_reset_frame(stock, tmp_path):
     """LeRobot's reset frame shows pick-place's goal sphere where the previous episode had it; at the
-    first step it jumps (~100 px at 480). The tracker loses it; re-detection finds it again."""
+    first step it jumps (~100 px at 480). Its point is then hidden; re-detection finds it again."""
     from lerobot_p3po.annotation import Annotation
     from lerobot_p3po.dataset.frames import episode_frames
     from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings

@@ -6,6 +6,8 @@ per call, with no look-ahead (the same code runs in `propagate` and at deploymen
     points, visible = tracker.track(image)                # every later frame
     tracker.groups                                        # which points move together (objects)
     tracker.relocate(image, points (k, 2), group)         # optional: restart a lost object there
+    tracker.lost                                          # optional: (groups,) bool, objects it could
+                                                          # not place this frame (held where they were)
 
 `classical` (weight-free, the default) follows objects by their templates; `cotracker` is
 CoTracker3 online through torch.hub.

@@ -214,6 +214,7 @@ class ClassicalTracker:
                          for idx in self.groups]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
+        self.lost = np.zeros(len(self._objects), bool)
         for o in self._objects:
             self.visible[o.index] = not o.flat
         self._frame = 0
@@ -230,6 +231,7 @@ class ClassicalTracker:
         o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples)
         self._objects[group] = o
         self.visible[idx] = not o.flat
+        self.lost[group] = False
 
     def _channels(self, image, o: _Object):
         """Matching channels on a crop around the object's reachable placements; None once the
@@ -252,8 +254,9 @@ class ClassicalTracker:
         opt = self.options
         sig = opt.robust_sigma
         self._frame += 1
-        for o in self._objects:
+        for g, o in enumerate(self._objects):
             crop = None if o.flat else self._channels(image, o)
+            self.lost[g] = crop is None and not o.flat
             if crop is None:  # nothing to search: hold the placement, flag the points
                 self.visible[o.index] = False
                 continue
@@ -280,6 +283,7 @@ class ClassicalTracker:
             if sc < opt.lost_score * o.init_score:
                 # The object is gone (fully occluded or out of view): hold it, flag its points.
                 self.visible[o.index] = False
+                self.lost[g] = True
                 continue
             o.centre_px, o.scale, o.angle = org + off, s, a
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
