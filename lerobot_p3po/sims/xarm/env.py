@@ -54,11 +54,6 @@ from lerobot_p3po.sims.xarm.scene import (
     build_model,
 )
 
-# The fixed, ordered list of ground-truth landmarks. The object's (objects.py: the same names on
-# every shape) are named by the signs of their (x, y) in the object's own frame. A fingertip is a
-# point ON its finger's surface near the tip (the scene's own `ee` sites lie inside the finger
-# meshes, so the depth test would call them hidden by their own finger on most frames): see
-# _finger_surface_points.
 # The depth-as-image range: the xArm scene's table, cube and arm lie 0.55-1.4 m from camera0 (the
 # background 4 m): 1.5 m is white, ~4 mm per grey level.
 DEPTH_IMAGE_RANGE_M = (0.5, 1.5)
@@ -73,6 +68,11 @@ def depth_image(depth: np.ndarray, near: float = DEPTH_IMAGE_RANGE_M[0], far: fl
     return np.repeat(g[..., None], 3, axis=-1)
 
 
+# The fixed, ordered list of ground-truth landmarks. The object's (objects.py: the same names on
+# every shape) are named by the signs of their (x, y) in the object's own frame. A fingertip is a
+# point ON its finger's surface near the tip (the scene's own `ee` sites lie inside the finger
+# meshes, so the depth test would call them hidden by their own finger on most frames): see
+# _finger_surface_points.
 LANDMARK_NAMES = (
     "object_top_center",
     "object_top_corner_pp",
