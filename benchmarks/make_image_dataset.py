@@ -13,10 +13,12 @@ beside the colour as `observation.images.front`; SRC_ROOT must have been recorde
 import argparse
 from pathlib import Path
 
+import numpy as np
 from lerobot.datasets.dataset_tools import remove_feature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from tqdm import tqdm
 
+from lerobot_p3po.dataset.columns import read_columns
 from lerobot_p3po.dataset.frames import episode_bounds, episode_frames
 from lerobot_p3po.sims.xarm.env import depth_image
 
@@ -36,13 +38,16 @@ def rgbd_dataset(src: LeRobotDataset, dst: Path) -> LeRobotDataset:
     out = LeRobotDataset.create(repo_id=src.repo_id + "_rgbd", fps=src.fps, features=feats, root=dst,
                                 robot_type=src.meta.robot_type, use_videos=True)
     task = {int(i): name for name, i in src.meta.tasks["task_index"].items()}
+    cols = read_columns(src.root, [*keep, "task_index", "index"])  # once, not a row at a time
+    by_index = np.argsort(cols["index"])
     for ep in tqdm(range(src.meta.total_episodes), desc="episodes", unit="ep"):
         rgb, depth = episode_frames(src, ep, "observation.image", "observation.depth")
         lo, _ = episode_bounds(src, ep)
         for t in range(len(rgb)):
-            row = src.hf_dataset[lo + t]
+            r = by_index[lo + t]
             out.add_frame({"observation.images.front": rgb[t], "observation.images.depth": depth_image(depth[t]),
-                           **{k: row[k].numpy() for k in keep}, "task": task[int(row["task_index"])]})
+                           **{k: cols[k][r].astype(np.float32) for k in keep},
+                           "task": task[int(cols["task_index"][r])]})
         out.save_episode()
     out.finalize()
     return out
