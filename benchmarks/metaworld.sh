@@ -59,7 +59,8 @@ for task in $TASKS; do
 done
 
 # Trainings (the policy's defaults; 5000 steps of batch 64 as on the xArm lift) and lerobot-eval
-# cells on 30 unseen seeds. Most important first: P3-PO 3D, then 2D on the stock env, the oracle.
+# cells on 30 unseen seeds. Most important first: P3-PO 3D, then 2D on the stock env, the oracle;
+# p3po_2d_state (2D + --policy.use_state=true) runs when METHODS names it.
 P3PO_STEPS=${P3PO_STEPS:-5000}
 N_EVAL=${N_EVAL:-30}
 CK=checkpoints/last/pretrained_model
@@ -91,6 +92,10 @@ for task in $TASKS; do
       p3po_2d)
         has train && train "$d" p3po_2d --dataset.repo_id="local/mw_${task}_stock_kp" --dataset.root="$d/stock_kp"
         has eval && evaluate "$d" "$task" p3po_2d --env.type=metaworld ;;
+      p3po_2d_state)  # the same 2D points plus the robot state: pixels cannot tell the hand's height
+        has train && train "$d" p3po_2d_state --policy.use_state=true --dataset.repo_id="local/mw_${task}_stock_kp" \
+          --dataset.root="$d/stock_kp"
+        has eval && evaluate "$d" "$task" p3po_2d_state --env.type=metaworld ;;
       oracle)
         if has train; then
           [ -d "$d/rgbd_oracle" ] || $PY benchmarks/make_oracle_dataset.py "$d/rgbd_kp" "$d/rgbd_oracle"

@@ -150,6 +150,30 @@ def test_tracker_turn_search_follows_a_turning_object_and_holds_a_still_ones_ang
     assert held._objects[0].angle == 0.0 and np.abs(points - BAR_ENDS).max() < 0.5
 
 
+def test_motion_prediction_follows_an_object_faster_than_the_search_window():
+    """A bar speeds up to 8 px a frame (a door's handle pulled open at 480 px and 80 fps): beyond the
+    window's reach (2 searches of +-3 px) it is lost, unless the search starts at the last motion."""
+    bar, _ = turning_bar(0)
+
+    def frame(dx: int) -> np.ndarray:
+        img = np.full((96, 200, 3), 128, np.uint8)
+        img[:, dx : dx + 96][(bar != 128).any(-1)] = bar[(bar != 128).any(-1)]
+        return img
+
+    ann = Annotation(points=BAR_ENDS.tolist(), labels=["blue_end", "red_end"], image_size=[96, 200], image=frame(0))
+    shifts = np.cumsum([1, 2, 3, 4, 5, 6, 7, 8, 8, 8, 8, 8])
+    errors = {}
+    for predict in (False, True):
+        tracker = ClassicalTracker(ann, ClassicalTracker.Options(predict_motion=predict))
+        tracker.init(frame(0), BAR_ENDS)
+        for dx in shifts:
+            points, visible = tracker.track(frame(int(dx)))
+        errors[predict] = np.linalg.norm(points - (BAR_ENDS + [shifts[-1], 0]), axis=1).max()
+        if predict:
+            assert visible.all()
+    assert errors[True] < 1.0 and errors[False] > 4.0, errors
+
+
 def test_correspondence_turn_search_finds_a_turned_object():
     img0, _ = turning_bar(0)
     ann = Annotation(points=BAR_ENDS.tolist(), labels=["blue_end", "red_end"], image_size=[96, 96], image=img0)

@@ -150,6 +150,7 @@ class _Object:
         # Placement: the template's centre lands at `centre_px`, scaled by `scale`, turned by `angle`.
         self.centre_px = np.array([x0, y0], np.float32) + self.centre
         self.scale, self.angle = 1.0, 0.0
+        self.velocity = np.zeros(2, np.float32)  # last frame-to-frame motion (predict_motion)
         self.init_score = None
 
     def point(self, j: int) -> np.ndarray:
@@ -161,7 +162,14 @@ class ClassicalTrackerOptions:
     """Settings of the weight-free tracker (tuned on renders of the xArm scene at 15 fps)."""
 
     search_px: int = 3
-    """Object search window, +- px around the last placement (objects move ~1 px a frame here)."""
+    """Object search window, +- px around the predicted placement (objects move ~1 px a frame here)."""
+    search_steps: int = 2
+    """Searches per look: while the best placement lies on the window's border the object moved
+    further, and the window moves there (reach: search_steps * search_px a frame)."""
+    predict_motion: bool = False
+    """Search around the last placement plus the object's last frame-to-frame motion (constant
+    velocity) instead of around the last placement: fast, smooth motion (a door pulled open at
+    480 px and 80 fps moves its handle ~8 px a frame) stays within the window."""
     scale_step: float = 0.015
     """Relative scale change tried per look (apparent size changes slowly as things approach)."""
     scale_every: int = 2
@@ -238,9 +246,9 @@ class ClassicalTracker:
         object's box has left the image (the crop would hold nothing of it, or be empty)."""
         h, w = image.shape[:2]
         opt = self.options
-        m = opt.search_px + opt.refine_px + opt.point_radius + 3
+        m = opt.search_px * max(1, opt.search_steps) + opt.refine_px + opt.point_radius + 3
         r = 0.5 * o.scale * float(np.hypot(*o.size))  # the box's reach at any angle
-        cx, cy = o.centre_px
+        cx, cy = o.centre_px + o.velocity
         if cx + r <= 0 or cy + r <= 0 or cx - r >= w or cy - r >= h:
             return None
         x0, y0 = max(int(cx - r) - m, 0), max(int(cy - r) - m, 0)
@@ -259,9 +267,10 @@ class ClassicalTracker:
             self.lost[g] = crop is None and not o.flat
             if crop is None:  # nothing to search: hold the placement, flag the points
                 self.visible[o.index] = False
+                o.velocity[:] = 0.0
                 continue
             ch, off = crop
-            origin = o.centre_px - off
+            origin = o.centre_px + o.velocity - off
             best = (origin, -np.inf, o.scale, o.angle)
             # The current scale and angle first: another must beat them clearly (no drift under
             # occlusion). Size changes slowly (a look every few frames); a wrist turns fast.
@@ -272,9 +281,11 @@ class ClassicalTracker:
             looks += [(o.scale, o.angle + d * step, opt.angle_margin) for d in ((-1, 1) if step else ())]
             for s, a, margin in looks:
                 turn = rotation(a) if a else None  # no turn: no matrix product per look
-                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
-                if border:  # moved further than the window: look once more around the new spot
-                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
+                org, border = origin, True
+                for _ in range(max(1, opt.search_steps)):  # on the border: it moved further, follow
+                    if not border:
+                        break
+                    org, sc, border = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
                 if sc > best[1] + margin:
                     best = (org, sc, s, a)
             org, sc, s, a = best
@@ -284,7 +295,10 @@ class ClassicalTracker:
                 # The object is gone (fully occluded or out of view): hold it, flag its points.
                 self.visible[o.index] = False
                 self.lost[g] = True
+                o.velocity[:] = 0.0
                 continue
+            if opt.predict_motion:
+                o.velocity = org + off - o.centre_px
             o.centre_px, o.scale, o.angle = org + off, s, a
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
