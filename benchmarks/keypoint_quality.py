@@ -165,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--correspondence", default="classical")
     ap.add_argument("--tracker", default="classical")
     ap.add_argument("--tracker_options", default="{}", help="tracker options, JSON (default: the tracker's)")
+    ap.add_argument("--settle_frames", type=int, default=None, help="pipeline setting (default: the pipeline's)")
     ap.add_argument("--cache", default="outputs/bench/keypoint_rollouts")
     ap.add_argument("--json", default="outputs/bench/keypoint_quality.json")
     ap.add_argument("--render_only", action="store_true", help="only fill the rollout cache")
@@ -180,8 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     ref = rollout("in_domain", 0, cache)
     ann = Annotation(points=ref["lm"][0][SEL].tolist(), labels=list(NAMES), image_size=list(ref["rgb"].shape[1:3]),
                      landmarks=list(NAMES), image=ref["rgb"][0])
-    pipe = KeypointPipeline(ann, PipelineSettings(correspondence=a.correspondence, tracker=a.tracker,
-                                                        options={"tracker": json.loads(a.tracker_options)}))
+    pipe = KeypointPipeline(ann, PipelineSettings(
+        correspondence=a.correspondence, tracker=a.tracker, options={"tracker": json.loads(a.tracker_options)},
+        **({} if a.settle_frames is None else {"settle_frames": a.settle_frames})))
     report = {"command": " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])]), "machine": platform.processor()
               or platform.machine(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "sets": {}}

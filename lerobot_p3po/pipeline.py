@@ -53,6 +53,11 @@ class PipelineSettings:
     # first look is at once for an object the tracker lost, after `redetect_every` frames otherwise.
     redetect_every: int = 5
     redetect_score: float = 0.8
+    # The correspondence also runs on the `settle_frames` frames after an episode's first, restarting
+    # the tracker there. LeRobot's MetaWorld renders the reset frame before MetaWorld has moved the
+    # bodies it places through the model (pegs, cages, goal markers): they are drawn where the previous
+    # episode had them and jump on the next frame, often less far than re-detection notices.
+    settle_frames: int = 0
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
     options: dict = field(default_factory=dict)
 
@@ -66,6 +71,9 @@ class PipelineSettings:
                 raise P3POError(f"unknown --{what}={value}: use one of {', '.join(known)}")
         if self.frame not in ("camera", "world"):
             raise P3POError(f"unknown frame '{self.frame}': use camera or world")
+        if self.settle_frames < 0:
+            raise P3POError(f"settle_frames={self.settle_frames} must be >= 0 (0: the correspondence on the "
+                            "first frame only)")
         unknown = sorted(set(self.options) - {"correspondence", "tracker", "depth"})
         if unknown:
             raise P3POError(f"unknown pipeline option stage(s) {unknown}: use correspondence, tracker or depth")
@@ -91,14 +99,14 @@ class KeypointPipeline:
         self.lifter = PointLifter(self.tracker.groups, s.depth_window, s.occlusion_depth_m)
         self._redetect = (s.redetect_every > 0 and hasattr(self.tracker, "relocate")
                           and hasattr(self.correspondence, "last_scores"))
-        self._first = True
+        self._detect = 1 + s.settle_frames  # frames left on which the correspondence runs
 
     @property
     def num_points(self) -> int:
         return self.annotation.num_points
 
     def reset(self) -> None:
-        self._first = True
+        self._detect = 1 + self.settings.settle_frames
         self.lifter.reset()
 
     def _redetect_lost(self, rgb: np.ndarray, pts: np.ndarray, vis: np.ndarray) -> None:
@@ -139,11 +147,13 @@ class KeypointPipeline:
     ) -> KeypointFrame:
         """One frame: correspondence (the episode's first) or tracking, then lifting with `depth`
         (z-depth in metres; the camera's, for --depth=dataset) unless --depth=none (z = 0)."""
-        if self._first:
+        if self._detect > 0:
+            if self._detect <= self.settings.settle_frames:  # a settling frame: start afresh
+                self.lifter.reset()
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
             vis = np.asarray(self.tracker.init(rgb, pts), dtype=bool).reshape(-1)
-            self._first = False
+            self._detect -= 1
             if self._redetect:
                 self._first_scores = list(self.correspondence.last_scores)
                 self._lost = [0] * len(self.tracker.groups)

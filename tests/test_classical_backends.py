@@ -227,3 +227,36 @@ def test_redetection_waits_while_an_object_it_still_places_has_its_points_covere
         assert not pipe.tracker.lost[0]  # the tracker still places the object...
     assert not out[1].visible[0]  # ...with its point covered: flagged hidden
     assert np.abs(out[-1].points_2d[0] - pts[0]).max() < 1.5 and out[-1].visible[0]
+
+
+def test_settle_frames_find_an_object_that_jumps_after_the_first_frame():
+    """LeRobot's MetaWorld reset frame draws a peg where the previous episode had it; from the next
+    frame on it stands 24 px away. The tracker alone stays behind until re-detection looks again
+    (frames later); with settle_frames=1 the correspondence looks again on frame 1 itself."""
+    import cv2
+
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+
+    noise = np.random.default_rng(0).normal(0, 12, (96, 160, 1))
+    wood = cv2.GaussianBlur((128 + noise).clip(0, 255).astype(np.uint8).repeat(3, -1), (5, 5), 1.5)
+
+    def scene(x):  # a thin red peg with a white top on a textured floor
+        img = wood.copy()
+        img[20:60, x : x + 4] = (200, 60, 60)
+        img[20:24, x : x + 4] = 255
+        return img
+
+    pts = np.array([[18, 30]], np.float32)
+    ann = Annotation(points=pts.tolist(), labels=["peg"], image_size=[96, 160], image=scene(16))
+    errors = {}
+    for settle in (0, 1):
+        pipe = KeypointPipeline(ann, PipelineSettings(depth="none", settle_frames=settle))
+        first = pipe(scene(16), None, None)
+        assert np.abs(first.points_2d[0] - pts[0]).max() < 1.5  # the first frame: where it is drawn
+        out = [pipe(scene(40), None, None) for _ in range(3)]
+        errors[settle] = [float(np.abs(o.points_2d[0] - (pts[0] + [24, 0])).max()) for o in out]
+    assert max(errors[1]) < 1.5 and min(errors[0]) > 20.0, errors
+    from lerobot_p3po.errors import P3POError
+
+    with pytest.raises(P3POError, match="settle_frames"):
+        PipelineSettings(settle_frames=-1).validate()
