@@ -2,7 +2,7 @@
 # P3-PO on LeRobot's MetaWorld (issue 12), resumable: every stage skips what it already produced.
 #   nohup make bench-metaworld > benchmarks/out/mw/bench.log 2>&1 &
 # Per task: 30 expert demonstrations (seeds 0, 1, ...) on the depth variant (224 px) and on LeRobot's
-# stock env (480 px), one annotation (episode 0, frame 0), keypoints (3D with the rendered depth;
+# stock env (480 px), one annotation (episode 0, frame 0; see frame_of), keypoints (3D with the rendered depth;
 # 2D with --depth=none on the stock env), their score against the ground truth, then trainings and
 # lerobot-eval cells on 30 unseen seeds (from 1000). STAGES limits what runs (default: all).
 set -euo pipefail
@@ -28,6 +28,13 @@ points() {
   esac
 }
 
+# The frame each variant's annotation is clicked on (episode 0). LeRobot's stock reset frame draws the
+# bodies MetaWorld places through the model where the previous episode had them, while their ground
+# truth is already the new place: a click from the ground truth there lands where nothing is drawn.
+# Assembly's peg: on frame 1, where drawing and truth agree. Plate-slide's goal stays on frame 0: its
+# stale truth falls on the cage's post (a good point to track), the fresh one inside the cage's net.
+frame_of() { [ "$1:$2" = assembly-v3:stock ] && echo 1 || echo 0; }
+
 for task in $TASKS; do
   d="$OUT/$task"
   mkdir -p "$d"
@@ -43,7 +50,7 @@ for task in $TASKS; do
   if has keypoints; then
     for variant in rgbd stock; do
       [ -f "$d/annotation_$variant.json" ] || $BIN/lerobot-p3po annotate --dataset.repo_id="local/mw_${task}_$variant" \
-        --dataset.root="$d/$variant" --episode=0 --frame=0 --from_landmarks="$(points "$task")" \
+        --dataset.root="$d/$variant" --episode=0 --frame="$(frame_of "$task" $variant)" --from_landmarks="$(points "$task")" \
         --output="$d/annotation_$variant.json" > /dev/null
       if [ $variant = rgbd ]; then depth=dataset; else depth=none; fi
       if [ ! -d "$d/${variant}_kp" ]; then
