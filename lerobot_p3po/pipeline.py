@@ -57,7 +57,8 @@ class PipelineSettings:
     # the tracker there. LeRobot's MetaWorld renders the reset frame before MetaWorld has moved the
     # bodies it places through the model (pegs, cages, goal markers): they are drawn where the previous
     # episode had them and jump on the next frame, often less far than re-detection notices.
-    settle_frames: int = 0
+    # One more correspondence an episode; the xArm sim's keypoints are unchanged by it.
+    settle_frames: int = 1
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
     options: dict = field(default_factory=dict)
 

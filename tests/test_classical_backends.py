@@ -221,11 +221,11 @@ def test_redetection_waits_while_an_object_it_still_places_has_its_points_covere
     pts = np.array([[22, 26]], np.float32)
     ann = Annotation(points=pts.tolist(), labels=["corner"], image_size=[96, 160], image=scene())
     pipe = KeypointPipeline(ann, PipelineSettings(depth="none"))
-    out = [pipe(scene(), None, None)]
+    out = [pipe(scene(), None, None), pipe(scene(), None, None)]  # the first frame and the settling one
     for f in [scene(cover=True)] * 3 + [scene()] * 3:
         out.append(pipe(f, None, None))
         assert not pipe.tracker.lost[0]  # the tracker still places the object...
-    assert not out[1].visible[0]  # ...with its point covered: flagged hidden
+    assert not out[2].visible[0]  # ...with its point covered: flagged hidden
     assert np.abs(out[-1].points_2d[0] - pts[0]).max() < 1.5 and out[-1].visible[0]
 
 

@@ -166,10 +166,11 @@ class ClassicalTrackerOptions:
     search_steps: int = 2
     """Searches per look: while the best placement lies on the window's border the object moved
     further, and the window moves there (reach: search_steps * search_px a frame)."""
-    predict_motion: bool = False
+    predict_motion: bool = True
     """Search around the last placement plus the object's last frame-to-frame motion (constant
-    velocity) instead of around the last placement: fast, smooth motion (a door pulled open at
-    480 px and 80 fps moves its handle ~8 px a frame) stays within the window."""
+    velocity; none after a hold) instead of around the last placement: fast, smooth motion stays
+    within the window (MetaWorld's pads move up to 7-14 px a frame at 480 px and 80 fps; the xArm
+    sim's ~1 px at 224 px and 15 fps is unchanged: benchmarks/RESULTS.md, session 11)."""
     scale_step: float = 0.015
     """Relative scale change tried per look (apparent size changes slowly as things approach)."""
     scale_every: int = 2
