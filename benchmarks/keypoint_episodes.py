@@ -3,7 +3,7 @@ trying pipeline settings without propagating (and writing) the whole dataset.
 
     python benchmarks/keypoint_episodes.py benchmarks/out/mw/door-open-v3/stock \
         benchmarks/out/mw/door-open-v3/annotation_stock.json --episodes 0,1,2,3 \
-        [--depth none] [--settle_frames 1] [--tracker_options '{"predict_motion": true}']
+        [--depth none] [--settle_frames 1] [--tracker_options '{"motion_prior": 0.5}']
 
 Prints, per episode and annotated point, the median pixel error and the share within 8 px on the
 frames where the ground-truth landmark is visible (the dataset's `observation.landmarks_*`

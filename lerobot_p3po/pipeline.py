@@ -33,6 +33,9 @@ class KeypointFrame:
     visible: np.ndarray  # (K,) bool
 
 
+SETTLE_JUMP = 0.02  # 14 px at 480 px: MetaWorld's stale bodies jump 40-100 px; tracking noise is 1-3 px
+
+
 @dataclass
 class PipelineSettings:
     """Backend choices; saved in datasets' meta and in policy checkpoints."""
@@ -53,11 +56,12 @@ class PipelineSettings:
     # first look is at once for an object the tracker lost, after `redetect_every` frames otherwise.
     redetect_every: int = 5
     redetect_score: float = 0.8
-    # The correspondence also runs on the `settle_frames` frames after an episode's first, restarting
-    # the tracker there. LeRobot's MetaWorld renders the reset frame before MetaWorld has moved the
-    # bodies it places through the model (pegs, cages, goal markers): they are drawn where the previous
-    # episode had them and jump on the next frame, often less far than re-detection notices.
-    # One more correspondence an episode; the xArm sim's keypoints are unchanged by it.
+    # Settling: on the `settle_frames` frames after an episode's first the correspondence looks
+    # again, and an object it finds farther than SETTLE_JUMP of the image diagonal from where the
+    # tracker put it is restarted there (same backends as re-detection). LeRobot's MetaWorld renders
+    # the reset frame before MetaWorld has moved the bodies it places through the model (pegs, goal
+    # markers): they are drawn where the previous episode had them and jump on the next frame, often
+    # not far enough for the tracker to lose them. One more correspondence an episode.
     settle_frames: int = 1
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
     options: dict = field(default_factory=dict)
@@ -100,15 +104,37 @@ class KeypointPipeline:
         self.lifter = PointLifter(self.tracker.groups, s.depth_window, s.occlusion_depth_m)
         self._redetect = (s.redetect_every > 0 and hasattr(self.tracker, "relocate")
                           and hasattr(self.correspondence, "last_scores"))
-        self._detect = 1 + s.settle_frames  # frames left on which the correspondence runs
+        self._frame = 0  # frames since reset()
 
     @property
     def num_points(self) -> int:
         return self.annotation.num_points
 
     def reset(self) -> None:
-        self._detect = 1 + self.settings.settle_frames
+        self._frame = 0
         self.lifter.reset()
+
+    def _restart(self, rgb: np.ndarray, g: int, found: np.ndarray, scores: list, pts, vis) -> bool:
+        """Restarts object `g` where the correspondence found it, if it matches at least
+        redetect_score of its first-frame score there."""
+        first, now = self._first_scores[g], scores[g]
+        if not (np.isfinite(first) and np.isfinite(now) and now >= self.settings.redetect_score * first):
+            return False
+        idx = self.tracker.groups[g]
+        self.tracker.relocate(rgb, found[idx], g)
+        self.lifter.forget(idx)
+        pts[idx], vis[idx] = found[idx], True
+        self._lost[g] = 0
+        return True
+
+    def _settle(self, rgb: np.ndarray, pts: np.ndarray, vis: np.ndarray) -> None:
+        """Restarts the objects that jumped since the first frame (see PipelineSettings)."""
+        found = np.asarray(self.correspondence(rgb), np.float32).reshape(-1, 2)
+        scores = list(self.correspondence.last_scores)
+        jump = SETTLE_JUMP * float(np.hypot(*rgb.shape[:2]))
+        for g, idx in enumerate(self.tracker.groups):
+            if np.linalg.norm(found[idx] - pts[idx], axis=1).mean() > jump:
+                self._restart(rgb, g, found, scores, pts, vis)
 
     def _redetect_lost(self, rgb: np.ndarray, pts: np.ndarray, vis: np.ndarray) -> None:
         """Looks again for the objects lost for `redetect_every` frames (see PipelineSettings)."""
@@ -132,12 +158,7 @@ class KeypointPipeline:
         found = np.asarray(self.correspondence(rgb), np.float32).reshape(-1, 2)
         scores = list(self.correspondence.last_scores)
         for g in due:
-            first, now = self._first_scores[g], scores[g]
-            if np.isfinite(first) and np.isfinite(now) and now >= self.settings.redetect_score * first:
-                self.tracker.relocate(rgb, found[groups[g]], g)
-                self.lifter.forget(groups[g])
-                pts[groups[g]], vis[groups[g]] = found[groups[g]], True
-                self._lost[g] = 0
+            self._restart(rgb, g, found, scores, pts, vis)
 
     def __call__(
         self,
@@ -148,13 +169,10 @@ class KeypointPipeline:
     ) -> KeypointFrame:
         """One frame: correspondence (the episode's first) or tracking, then lifting with `depth`
         (z-depth in metres; the camera's, for --depth=dataset) unless --depth=none (z = 0)."""
-        if self._detect > 0:
-            if self._detect <= self.settings.settle_frames:  # a settling frame: start afresh
-                self.lifter.reset()
+        if self._frame == 0:
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
             vis = np.asarray(self.tracker.init(rgb, pts), dtype=bool).reshape(-1)
-            self._detect -= 1
             if self._redetect:
                 self._first_scores = list(self.correspondence.last_scores)
                 self._lost = [0] * len(self.tracker.groups)
@@ -163,7 +181,10 @@ class KeypointPipeline:
             pts = np.asarray(pts, dtype=np.float32).reshape(-1, 2).copy()
             vis = np.asarray(vis, dtype=bool).reshape(-1).copy()
             if self._redetect:
+                if self._frame <= self.settings.settle_frames:
+                    self._settle(rgb, pts, vis)
                 self._redetect_lost(rgb, pts, vis)
+        self._frame += 1
         s = self.settings
         if s.depth == "none":  # 2D keypoints: (u, v, 0)
             return KeypointFrame(pts, np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1), vis)

@@ -6,6 +6,7 @@ import pytest
 
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.correspondence.classical import ClassicalCorrespondence, group_points
+from lerobot_p3po.errors import P3POError
 from lerobot_p3po.tracking.classical import ClassicalTracker
 from lerobot_p3po.sims.xarm.expert import run_expert_episode
 from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
@@ -95,7 +96,6 @@ def test_tracker_holds_points_when_the_object_vanishes(reference, in_domain):
 
 def test_options_are_checked_per_stage(reference):
     from lerobot_p3po.correspondence import make_correspondence
-    from lerobot_p3po.errors import P3POError
     from lerobot_p3po.tracking import make_tracker
 
     with pytest.raises(P3POError, match="unknown classical correspondence option"):
@@ -164,7 +164,7 @@ def test_motion_prediction_follows_an_object_faster_than_the_search_window():
     shifts = np.cumsum([1, 2, 3, 4, 5, 6, 7, 8, 8, 8, 8, 8])
     errors = {}
     for predict in (False, True):
-        tracker = ClassicalTracker(ann, ClassicalTracker.Options(predict_motion=predict))
+        tracker = ClassicalTracker(ann, ClassicalTracker.Options(motion_prior=float(predict)))
         tracker.init(frame(0), BAR_ENDS)
         for dx in shifts:
             points, visible = tracker.track(frame(int(dx)))
@@ -172,6 +172,8 @@ def test_motion_prediction_follows_an_object_faster_than_the_search_window():
         if predict:
             assert visible.all()
     assert errors[True] < 1.0 and errors[False] > 4.0, errors
+    with pytest.raises(P3POError, match="motion_prior"):
+        ClassicalTracker(ann, ClassicalTracker.Options(motion_prior=1.5))
 
 
 def test_correspondence_turn_search_finds_a_turned_object():
@@ -256,7 +258,5 @@ def test_settle_frames_find_an_object_that_jumps_after_the_first_frame():
         out = [pipe(scene(40), None, None) for _ in range(3)]
         errors[settle] = [float(np.abs(o.points_2d[0] - (pts[0] + [24, 0])).max()) for o in out]
     assert max(errors[1]) < 1.5 and min(errors[0]) > 20.0, errors
-    from lerobot_p3po.errors import P3POError
-
     with pytest.raises(P3POError, match="settle_frames"):
         PipelineSettings(settle_frames=-1).validate()

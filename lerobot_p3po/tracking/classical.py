@@ -150,7 +150,7 @@ class _Object:
         # Placement: the template's centre lands at `centre_px`, scaled by `scale`, turned by `angle`.
         self.centre_px = np.array([x0, y0], np.float32) + self.centre
         self.scale, self.angle = 1.0, 0.0
-        self.velocity = np.zeros(2, np.float32)  # last frame-to-frame motion (predict_motion)
+        self.velocity = np.zeros(2, np.float32)  # the search's expected motion (motion_prior)
         self.init_score = None
 
     def point(self, j: int) -> np.ndarray:
@@ -166,11 +166,11 @@ class ClassicalTrackerOptions:
     search_steps: int = 2
     """Searches per look: while the best placement lies on the window's border the object moved
     further, and the window moves there (reach: search_steps * search_px a frame)."""
-    predict_motion: bool = True
-    """Search around the last placement plus the object's last frame-to-frame motion (constant
-    velocity; none after a hold) instead of around the last placement: fast, smooth motion stays
-    within the window (MetaWorld's pads move up to 7-14 px a frame at 480 px and 80 fps; the xArm
-    sim's ~1 px at 224 px and 15 fps is unchanged: benchmarks/RESULTS.md, session 11)."""
+    motion_prior: float = 0.5
+    """Share of the object's last frame-to-frame motion added to where the search starts (1: constant
+    velocity; 0: around the last placement; none after a hold): fast, smooth motion stays within the
+    window (MetaWorld's pads move up to 7-14 px a frame at 480 px and 80 fps), and half of it
+    overshoots less where a hand stops at once (a pressed button): benchmarks/RESULTS.md, session 11."""
     scale_step: float = 0.015
     """Relative scale change tried per look (apparent size changes slowly as things approach)."""
     scale_every: int = 2
@@ -205,6 +205,9 @@ class ClassicalTracker:
 
     def __init__(self, annotation, options: ClassicalTrackerOptions | None = None):
         self.options = options or ClassicalTrackerOptions()
+        if not 0.0 <= self.options.motion_prior <= 1.0:
+            raise P3POError(f"tracker option motion_prior={self.options.motion_prior} must lie in [0, 1] "
+                            "(the share of the last motion the search expects again)")
         self.groups = group_points(
             annotation.points_array, tuple(annotation.image_size), getattr(annotation, "object_ids", None)
         )
@@ -298,8 +301,7 @@ class ClassicalTracker:
                 self.lost[g] = True
                 o.velocity[:] = 0.0
                 continue
-            if opt.predict_motion:
-                o.velocity = org + off - o.centre_px
+            o.velocity = opt.motion_prior * (org + off - o.centre_px)
             o.centre_px, o.scale, o.angle = org + off, s, a
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
