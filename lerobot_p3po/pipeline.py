@@ -114,18 +114,17 @@ class KeypointPipeline:
         self._frame = 0
         self.lifter.reset()
 
-    def _restart(self, rgb: np.ndarray, g: int, found: np.ndarray, scores: list, pts, vis) -> bool:
+    def _restart(self, rgb: np.ndarray, g: int, found: np.ndarray, scores: list, pts, vis) -> None:
         """Restarts object `g` where the correspondence found it, if it matches at least
         redetect_score of its first-frame score there."""
         first, now = self._first_scores[g], scores[g]
         if not (np.isfinite(first) and np.isfinite(now) and now >= self.settings.redetect_score * first):
-            return False
+            return
         idx = self.tracker.groups[g]
         self.tracker.relocate(rgb, found[idx], g)
         self.lifter.forget(idx)
         pts[idx], vis[idx] = found[idx], True
         self._lost[g] = 0
-        return True
 
     def _settle(self, rgb: np.ndarray, pts: np.ndarray, vis: np.ndarray) -> None:
         """Restarts the objects that jumped since the first frame (see PipelineSettings)."""

@@ -8,9 +8,9 @@ this tracker follows OBJECTS, not pixels:
           each object's appearance is re-learned from the episode's first frame: its silhouette,
           lightness, chroma and hue there (a new cube colour or size is learned, not assumed);
   track   per frame, each object's template, sampled sparsely on its silhouette, is searched in a
-          small window around its last placement and scale, and with `angle_step_deg` its
-          in-plane angle (objects move ~1 px per frame in this scene; the window bounds how far a
-          point can ever jump in one frame). The score is NCC
+          small window around its last placement plus part of its last motion (`motion_prior`),
+          at its last scale, and with `angle_step_deg` its in-plane angle (the window bounds how
+          far a point can jump in one frame beyond what its motion predicts). The score is NCC
           (edges, shading) plus the share of template samples still seen (a robust Welsch term: a
           sample covered by an occluder of any colour counts ~0 instead of dragging the match);
           the current scale wins unless another clearly beats it. Each point is then
@@ -163,9 +163,6 @@ class ClassicalTrackerOptions:
 
     search_px: int = 3
     """Object search window, +- px around the predicted placement (objects move ~1 px a frame here)."""
-    search_steps: int = 2
-    """Searches per look: while the best placement lies on the window's border the object moved
-    further, and the window moves there (reach: search_steps * search_px a frame)."""
     motion_prior: float = 0.5
     """Share of the object's last frame-to-frame motion added to where the search starts (1: constant
     velocity; 0: around the last placement; none after a hold): fast, smooth motion stays within the
@@ -250,7 +247,7 @@ class ClassicalTracker:
         object's box has left the image (the crop would hold nothing of it, or be empty)."""
         h, w = image.shape[:2]
         opt = self.options
-        m = opt.search_px * max(1, opt.search_steps) + opt.refine_px + opt.point_radius + 3
+        m = 2 * opt.search_px + opt.refine_px + opt.point_radius + 3
         r = 0.5 * o.scale * float(np.hypot(*o.size))  # the box's reach at any angle
         cx, cy = o.centre_px + o.velocity
         if cx + r <= 0 or cy + r <= 0 or cx - r >= w or cy - r >= h:
@@ -285,11 +282,9 @@ class ClassicalTracker:
             looks += [(o.scale, o.angle + d * step, opt.angle_margin) for d in ((-1, 1) if step else ())]
             for s, a, margin in looks:
                 turn = rotation(a) if a else None  # no turn: no matrix product per look
-                org, border = origin, True
-                for _ in range(max(1, opt.search_steps)):  # on the border: it moved further, follow
-                    if not border:
-                        break
-                    org, sc, border = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
+                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
+                if border:  # moved further than the window: look once more around the new spot
+                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
                 if sc > best[1] + margin:
                     best = (org, sc, s, a)
             org, sc, s, a = best
