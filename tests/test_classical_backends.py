@@ -152,7 +152,8 @@ def test_tracker_turn_search_follows_a_turning_object_and_holds_a_still_ones_ang
 
 def test_motion_prediction_follows_an_object_faster_than_the_search_window():
     """A bar speeds up to 8 px a frame (a door's handle pulled open at 480 px and 80 fps): beyond the
-    window's reach (2 searches of +-3 px) it is lost, unless the search starts at the last motion."""
+    window's reach (2 searches of +-3 px) it is lost, unless the search starts ahead by part of the
+    last motion (the default motion_prior, 0.5)."""
     bar, _ = turning_bar(0)
 
     def frame(dx: int) -> np.ndarray:
@@ -164,7 +165,8 @@ def test_motion_prediction_follows_an_object_faster_than_the_search_window():
     shifts = np.cumsum([1, 2, 3, 4, 5, 6, 7, 8, 8, 8, 8, 8])
     errors = {}
     for predict in (False, True):
-        tracker = ClassicalTracker(ann, ClassicalTracker.Options(motion_prior=float(predict)))
+        options = ClassicalTracker.Options() if predict else ClassicalTracker.Options(motion_prior=0.0)
+        tracker = ClassicalTracker(ann, options)
         tracker.init(frame(0), BAR_ENDS)
         for dx in shifts:
             points, visible = tracker.track(frame(int(dx)))
