@@ -153,7 +153,8 @@ def test_tracker_turn_search_follows_a_turning_object_and_holds_a_still_ones_ang
 def test_motion_prediction_follows_an_object_faster_than_the_search_window():
     """A bar speeds up to 8 px a frame (a door's handle pulled open at 480 px and 80 fps): beyond the
     window's reach (2 searches of +-3 px) it is lost, unless the search starts ahead by part of the
-    last motion (the default motion_prior, 0.5)."""
+    last motion: the default half follows it a few px behind (along the bar, where its image is
+    alike), all of it exactly."""
     bar, _ = turning_bar(0)
 
     def frame(dx: int) -> np.ndarray:
@@ -164,16 +165,15 @@ def test_motion_prediction_follows_an_object_faster_than_the_search_window():
     ann = Annotation(points=BAR_ENDS.tolist(), labels=["blue_end", "red_end"], image_size=[96, 200], image=frame(0))
     shifts = np.cumsum([1, 2, 3, 4, 5, 6, 7, 8, 8, 8, 8, 8])
     errors = {}
-    for predict in (False, True):
-        options = ClassicalTracker.Options() if predict else ClassicalTracker.Options(motion_prior=0.0)
-        tracker = ClassicalTracker(ann, options)
+    default = ClassicalTracker.Options().motion_prior
+    for prior in (0.0, default, 1.0):
+        tracker = ClassicalTracker(ann, ClassicalTracker.Options(motion_prior=prior))
         tracker.init(frame(0), BAR_ENDS)
         for dx in shifts:
             points, visible = tracker.track(frame(int(dx)))
-        errors[predict] = np.linalg.norm(points - (BAR_ENDS + [shifts[-1], 0]), axis=1).max()
-        if predict:
-            assert visible.all()
-    assert errors[True] < 1.0 and errors[False] > 4.0, errors
+        errors[prior] = np.linalg.norm(points - (BAR_ENDS + [shifts[-1], 0]), axis=1).max()
+        assert visible.all() or prior == 0.0
+    assert errors[0.0] > 20.0 and errors[default] < 4.0 and errors[1.0] < 1.0, errors
     with pytest.raises(P3POError, match="motion_prior"):
         ClassicalTracker(ann, ClassicalTracker.Options(motion_prior=1.5))
 
