@@ -19,10 +19,10 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 
 import lerobot_policy_p3po  # noqa: F401  (registers the xarm env)
+from lerobot_p3po.dataset.columns import read_columns
 
 
 def lift_start(action: np.ndarray) -> tuple[int, int]:
@@ -32,20 +32,21 @@ def lift_start(action: np.ndarray) -> tuple[int, int]:
 
 
 def offline(policy, pre, post, root: Path, episodes: int) -> None:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
-    dt = 1 / LeRobotDataset("local/probe", root=root).fps
+    dt = 1 / LeRobotDatasetMetadata("local/probe", root=root).fps
     obs_dt = [-dt * k for k in reversed(range(policy.config.n_obs_steps))]
     ds = LeRobotDataset("local/probe", root=root, delta_timestamps={"observation.image": obs_dt,
                                                                      "observation.state": obs_dt})
-    table = pd.concat(pd.read_parquet(f) for f in sorted((root / "data").glob("*/*.parquet")))
+    table = read_columns(root, ["action", "episode_index", "frame_index", "index"])
     for ep in range(episodes):
-        e = table[table.episode_index == ep]
-        action = np.stack(e["action"].values)
+        rows = np.flatnonzero(table["episode_index"] == ep)
+        rows = rows[np.argsort(table["frame_index"][rows])]
+        action = table["action"][rows]
         _, lift = lift_start(action)
         row = []
         for t in (lift - 10, lift - 4, lift, lift + 4):
-            item = ds[int(e["index"].values[t])]
+            item = ds[int(table["index"][rows[t]])]
             b = pre({"observation.image": item["observation.image"][None],
                      "observation.state": item["observation.state"][None], "task": [""]})
             b["observation.images"] = torch.stack([b[k] for k in policy.config.image_features], dim=-4)
