@@ -92,6 +92,21 @@ def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
     return mask
 
 
+def pinned(patch: np.ndarray, weights, aperture: float) -> np.ndarray:
+    """2x2 projection onto the directions in which a patch (h, w, C) pins a point down (the aperture
+    problem): the eigenvectors of its structure tensor (channels weighted as in matching) whose
+    eigenvalue is >= `aperture` of the largest. A corner keeps both, an edge its normal, a flat patch
+    none: a point refined by matching its patch moves only along these. aperture 0: the identity."""
+    if aperture <= 0:
+        return np.eye(2)
+    gy, gx = np.gradient(np.asarray(patch, np.float64), axis=(0, 1))
+    w = np.asarray(weights, np.float64)[: patch.shape[2]]
+    j = np.array([[(gx * gx * w).sum(), (gx * gy * w).sum()], [(gx * gy * w).sum(), (gy * gy * w).sum()]])
+    lam, vec = np.linalg.eigh(j)
+    vec = vec[:, lam >= aperture * max(float(lam[-1]), 1e-12)]
+    return vec @ vec.T
+
+
 @dataclass
 class ObjectModel:
     """One group's appearance, learned from a frame where its points are known."""

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.correspondence.classical import ClassicalCorrespondence, group_points
+from lerobot_p3po.correspondence.classical import ClassicalCorrespondence, group_points, refine_points
 from lerobot_p3po.errors import P3POError
+from lerobot_p3po.imaging import build_model, channels, pinned, to_lab
 from lerobot_p3po.tracking.classical import ClassicalTracker
 from lerobot_p3po.sims.xarm.expert import run_expert_episode
 from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
@@ -187,6 +188,33 @@ def test_correspondence_turn_search_finds_a_turned_object():
     assert np.linalg.norm(turned - truth, axis=1).max() < 2.0
     plain = ClassicalCorrespondence(ann)(img)  # the default: translation and scale only
     assert np.linalg.norm(plain - truth, axis=1).max() > 8.0
+
+
+def test_pinned_keeps_the_directions_a_patch_constrains():
+    yy, xx = np.mgrid[0:15, 0:15]
+    edge = (yy >= 7).astype(np.float32)[..., None]  # one horizontal edge: pins y only
+    corner = ((yy >= 7) & (xx >= 7)).astype(np.float32)[..., None]
+    assert np.allclose(pinned(edge, (1.0,), 0.2), [[0, 0], [0, 1]], atol=1e-6)
+    assert np.allclose(pinned(corner, (1.0,), 0.2), np.eye(2), atol=1e-6)
+    assert np.allclose(pinned(np.zeros((15, 15, 1)), (1.0,), 0.2), 0)
+    assert np.allclose(pinned(edge, (1.0,), 0.0), np.eye(2))  # aperture 0: no projection
+
+
+def test_a_point_inside_a_face_is_refined_across_its_edge_not_along_it():
+    # A teal slab on a grey table; the point 3 px below its top edge, far from its sides: its patch
+    # holds one edge, so it says where the point is across the edge and nothing along it.
+    img = np.full((64, 96, 3), 150, np.uint8)
+    img[20:44, 10:86] = (40, 140, 130)
+    lab = to_lab(img)
+    truth = np.array([[48.0, 23.0]], np.float32)
+    m = build_model(lab, truth, np.array([0]))
+    ch = channels(lab, m.hue_ab, m.chroma)
+    weights = (1.0, 1.0, 1.0) if m.hue_ab is not None else (1.0, 0.0)
+    predicted = truth + [[2.0, 2.0]]
+    refined, score = refine_points(m, ch, predicted, 1.0, 0.0, weights)
+    assert np.isfinite(score[0])
+    assert abs(refined[0, 1] - truth[0, 1]) < 0.5  # across the edge: found again
+    assert abs(refined[0, 0] - predicted[0, 0]) < 1e-3  # along it: left where the object put it
 
 
 def test_a_recoloured_object_is_found_near_where_it_was_not_on_a_far_lookalike():

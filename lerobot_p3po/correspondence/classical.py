@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.imaging import ObjectModel, build_model, channels, group_points, to_lab
+from lerobot_p3po.imaging import ObjectModel, build_model, channels, group_points, pinned, to_lab
 
 
 def _subpixel(r: np.ndarray, y: int, x: int) -> tuple[float, float]:
@@ -168,11 +168,15 @@ def refine_points(
     radius: int | None = None,
     search: int = 4,
     scales=(0.9, 0.95, 1.0, 1.05, 1.1, 1.15),
+    aperture: float = 0.2,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-point refinement: a patch of the model's template around each point (turned as the
     object), searched within `search` px of the object-level prediction (the object's parts may
-    scale differently, e.g. a gripper's tips lie nearer than its wrist). Returns refined points and
-    their NCC scores."""
+    scale differently, e.g. a gripper's tips lie nearer than its wrist). A patch pins a point down
+    only across its edges (the aperture problem): the move is kept along the directions its
+    structure tensor constrains (eigenvalue >= `aperture` of the largest), so a point inside a
+    face, whose patch holds one edge, does not slide along it. Returns refined points and their NCC
+    scores."""
     th, tw = model.template.shape[:2]
     if radius is None:
         ext = float(np.ptp(model.points_rel, axis=0).max()) if len(model.points_rel) > 1 else 0.0
@@ -195,7 +199,9 @@ def refine_points(
         x, y, _, _, sc = match_model(sub, image_ch, box, [scale * f for f in scales], weights,
                                      angles=[angle], pivot=sub.points_rel[0])
         if np.isfinite(sc):
-            out[i], scores[i] = (x, y), sc
+            turn = rotation(angle)
+            out[i] = predicted[i] + turn @ pinned(sub.template, weights, aperture) @ turn.T @ [x - px, y - py]
+            scores[i] = sc
     return out, scores
 
 
@@ -225,6 +231,11 @@ class ClassicalCorrespondenceOptions:
     the xArm sim's seeds 93000-93005 (RESULTS.md, session 7: held-out seeds reported there)."""
     refine_max_px: float = 4.0
     """A point's own patch may move it at most this far from the object-level placement."""
+    aperture: float = 0.2
+    """A point's own patch moves it only along the directions it pins down (structure-tensor
+    eigenvalue >= this share of the largest; 0: any direction). On 30 first frames of turned cubes
+    and boxes (benchmarks/RESULTS.md, thirteenth session) `object_top_center`, whose patch holds one
+    edge of the top face, went from 1.72 to 0.96 px median; the same for 0.1 to 0.35."""
     max_angle_deg: float = 0.0
     """In-plane turns searched, +- this (180: any; 0: objects only translate and scale). Off by
     default: on the xArm sim's oblique camera a yawed object is not a turned image (its side faces
@@ -311,7 +322,7 @@ class ClassicalCorrespondence:
             if np.isfinite(score):
                 x, y, s, a = x2, y2, s2, a2
             pred = place_points(m, x, y, s, a)
-            ref, rs = refine_points(m, ch, pred, s, a, weights)
+            ref, rs = refine_points(m, ch, pred, s, a, weights, aperture=self.options.aperture)
             ok = np.isfinite(rs) & (np.linalg.norm(ref - pred, axis=1) <= self.options.refine_max_px)
             pred[ok] = ref[ok]
             self.last_scores.append(score)

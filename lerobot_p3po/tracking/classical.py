@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.imaging import build_model, channels, group_points, to_lab
+from lerobot_p3po.imaging import build_model, channels, group_points, pinned, to_lab
 
 
 @dataclass
@@ -120,7 +120,7 @@ def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sig
 class _Object:
     """Tracking state of one group of points."""
 
-    def __init__(self, lab, pts, index, point_radius: int, max_samples: int):
+    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, aperture: float = 0.0):
         m = build_model(lab, pts, index)
         self.index, self.hue_ab, self.chroma = m.index, m.hue_ab, m.chroma
         self.flat = m.flat  # flat background or table: no search can place it, it is held
@@ -142,11 +142,16 @@ class _Object:
         self.points_rel = m.points_rel
         self.patches = []
         vv, uu = np.mgrid[0 : y1 - y0, 0 : x1 - x0]
+        self.pinned = []  # per point: the directions its patch pins down (imaging.pinned)
         for pu, pv in m.points_rel:
             sel = (np.abs(uu - pu) <= point_radius) & (np.abs(vv - pv) <= point_radius)
             qq = np.stack([uu[sel] - pu, vv[sel] - pv], 1).astype(np.float32)
             t = _Sparse(qq, m.template[vv[sel], uu[sel]], np.ones(len(qq), np.float32))
             self.patches.append((t, t.prepared(self.ch_weights)))
+            cu, cv = int(round(pu)), int(round(pv))
+            window = m.template[max(cv - point_radius, 0) : cv + point_radius + 1,
+                                max(cu - point_radius, 0) : cu + point_radius + 1]
+            self.pinned.append(pinned(window, self.ch_weights, aperture).astype(np.float32))
         # Placement: the template's centre lands at `centre_px`, scaled by `scale`, turned by `angle`.
         self.centre_px = np.array([x0, y0], np.float32) + self.centre
         self.scale, self.angle = 1.0, 0.0
@@ -185,6 +190,9 @@ class ClassicalTrackerOptions:
     """Point refinement window, +- px around the object-level prediction."""
     point_radius: int = 6
     """Half size (px) of each point's own patch."""
+    aperture: float = 0.2
+    """A point's patch moves it only along the directions it pins down (as the correspondence's
+    option of that name): a point inside a face does not slide along the face's one edge."""
     refine_score: float = 0.55
     """A point's patch NCC (per channel) above which the refined position is taken."""
     visible_score: float = 0.15
@@ -219,7 +227,7 @@ class ClassicalTracker:
         pts = np.clip(pts, 0, np.float32([w - 1, h - 1]))  # an object's model is learned from pixels inside the image
         lab = to_lab(image)
         opt = self.options
-        self._objects = [_Object(lab, pts, idx, opt.point_radius, opt.max_samples)
+        self._objects = [_Object(lab, pts, idx, opt.point_radius, opt.max_samples, opt.aperture)
                          for idx in self.groups]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
@@ -237,7 +245,7 @@ class ClassicalTracker:
         h, w = image.shape[:2]
         self.points[idx] = np.clip(np.asarray(points, np.float32).reshape(-1, 2), 0, np.float32([w - 1, h - 1]))
         opt = self.options
-        o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples)
+        o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples, opt.aperture)
         self._objects[group] = o
         self.visible[idx] = not o.flat
         self.lost[group] = False
@@ -304,7 +312,8 @@ class ClassicalTracker:
             for j, (patch, prep) in enumerate(o.patches):
                 pred = o.point(j) - off
                 p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, opt.refine_px, turn=turn)
-                q = p if psc >= opt.refine_score * norm else pred
+                pin = o.pinned[j] if turn is None else turn @ o.pinned[j] @ turn.T
+                q = pred + pin @ (p - pred) if psc >= opt.refine_score * norm else pred
                 self.points[o.index[j]] = q + off
                 self.patch_score[o.index[j]] = psc
                 self.visible[o.index[j]] = psc >= opt.visible_score * norm

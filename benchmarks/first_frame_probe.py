@@ -1,0 +1,69 @@
+"""First-frame correspondence error on a recorded sim dataset: the annotation's points placed on the
+first frame of each episode by the correspondence alone, against the ground-truth landmarks. The
+tracker keeps what the first frame gives it (RESULTS.md, twelfth session), so this is where turned
+objects are won or lost; it runs in seconds, where a propagation + training + evaluation takes 30 min.
+
+    python benchmarks/first_frame_probe.py benchmarks/out/axes/lift/demos \
+        benchmarks/out/axes/lift/annotation.json [--options '{"max_angle_deg": 90}']
+
+Prints per point the median and p90 pixel error and the share within 5 px over the episodes (visible
+landmarks only), and the worst episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.correspondence import make_correspondence
+from lerobot_p3po.dataset.columns import LANDMARKS_PX, LANDMARKS_VISIBLE, read_columns
+from lerobot_p3po.dataset.frames import episode_frames
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("root", help="a dataset recorded by `lerobot-p3po record` (with landmark columns)")
+    ap.add_argument("annotation")
+    ap.add_argument("--episodes", default="all", help="comma-separated indices, or all")
+    ap.add_argument("--backend", default="classical")
+    ap.add_argument("--options", default="{}", help="correspondence options, JSON (default: the backend's)")
+    a = ap.parse_args(argv)
+    ds = LeRobotDataset("local/probe", root=a.root)
+    ann = Annotation.load(a.annotation)
+    names = ds.meta.features[LANDMARKS_VISIBLE]["names"]
+    cols = [names.index(n) for n in ann.landmarks]
+    gt = read_columns(ds.root, [LANDMARKS_PX, LANDMARKS_VISIBLE, "episode_index", "frame_index"])
+    corr = make_correspondence(a.backend, ann, json.loads(a.options))
+    eps = range(ds.meta.total_episodes) if a.episodes == "all" else [int(e) for e in a.episodes.split(",")]
+    errs, seen, took = [], [], 0.0
+    for ep in eps:
+        row = np.flatnonzero((gt["episode_index"] == ep) & (gt["frame_index"] == 0))[0]
+        rgb, _ = episode_frames(ds, ep, ann.camera, frames=[0])
+        t0 = time.perf_counter()
+        pts = np.asarray(corr(rgb[0]), np.float32).reshape(-1, 2)
+        took += time.perf_counter() - t0
+        truth = gt[LANDMARKS_PX][row].reshape(-1, 2)[cols]
+        errs.append(np.linalg.norm(pts - truth, axis=-1))
+        seen.append(gt[LANDMARKS_VISIBLE][row].astype(bool)[cols])
+    err, seen = np.array(errs), np.array(seen)
+
+    def line(name, e):
+        return (f"{name:24s} median {np.median(e):5.2f} px  p90 {np.percentile(e, 90):5.2f}"
+                f"  within 5 px {np.mean(e < 5):.2f}")
+
+    for k, n in enumerate(ann.landmarks):
+        print(line(n, err[seen[:, k], k]))
+    print(line("all", err[seen]) + f"  ({len(err)} episodes, {1000 * took / len(err):.0f} ms a frame)")
+    worst_err = np.where(seen, err, 0).max(1)
+    ids = list(eps)
+    print("worst episodes: " + ", ".join(f"{ids[i]} ({worst_err[i]:.1f} px)" for i in np.argsort(-worst_err)[:5]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
