@@ -192,7 +192,9 @@ class ClassicalTrackerOptions:
     """Half size (px) of each point's own patch."""
     aperture: float = 0.2
     """A point's patch moves it only along the directions it pins down (as the correspondence's
-    option of that name): a point inside a face does not slide along the face's one edge."""
+    option of that name): a point inside a face does not slide along the face's one edge. On the
+    xArm axes lift's 30 demonstrations `object_top_center` went from 1.90 to 1.15 px (median of the
+    episodes' medians; benchmarks/RESULTS.md, thirteenth session)."""
     refine_score: float = 0.55
     """A point's patch NCC (per channel) above which the refined position is taken."""
     visible_score: float = 0.15
