@@ -32,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", default="all", help="comma-separated indices, or all")
     ap.add_argument("--backend", default="classical")
     ap.add_argument("--options", default="{}", help="correspondence options, JSON (default: the backend's)")
+    ap.add_argument("--per_episode", action="store_true", help="also print every episode's errors")
     a = ap.parse_args(argv)
     ds = LeRobotDataset("local/probe", root=a.root)
     ann = Annotation.load(a.annotation)
@@ -51,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
         errs.append(np.linalg.norm(pts - truth, axis=-1))
         seen.append(gt[LANDMARKS_VISIBLE][row].astype(bool)[cols])
     err, seen = np.array(errs), np.array(seen)
+    if a.per_episode:
+        for ep, e, v in zip(eps, err, seen, strict=True):
+            print(f"episode {ep}: " + " ".join(f"{x:.1f}" if ok else "-" for x, ok in zip(e, v, strict=True)))
 
     def line(name, e):
         return (f"{name:24s} median {np.median(e):5.2f} px  p90 {np.percentile(e, 90):5.2f}"
