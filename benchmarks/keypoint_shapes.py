@@ -3,7 +3,7 @@ and new shapes, scored against the sim's landmarks, for annotations made on seve
 
     MUJOCO_GL=egl python benchmarks/keypoint_shapes.py [--episodes 6 --annotations 5] \
         [--cache outputs/bench/shape_rollouts] [--json outputs/bench/keypoint_shapes.json] \
-        [--tracker_angle_step 3 --corr_max_angle 0]
+        [--tracker_angle_step 3 --corr_max_angle 0] [--corr_options JSON --tracker_options JSON]
 
 The benchmark's 5 points (keypoint_quality.NAMES) are annotated from the ground truth of the first
 frame of each of `--annotations` training-domain episodes (a [cube,box] drawn per episode, yaw
@@ -53,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tracker_angle_step", type=float, default=None, help="tracker option (default: the tracker's)")
     ap.add_argument("--corr_max_angle", type=float, default=None, help="correspondence option (default: its own)")
     ap.add_argument("--tracker_options", default="{}", help="more tracker options, JSON")
+    ap.add_argument("--corr_options", default="{}", help="more correspondence options, JSON")
     ap.add_argument("--object_ids", default="0,0,0,1,1", help="the annotation's object of each point")
     ap.add_argument("--cache", default="outputs/bench/shape_rollouts")
     ap.add_argument("--json", default="outputs/bench/keypoint_shapes.json")
@@ -62,8 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     options["tracker"] = json.loads(a.tracker_options)
     if a.tracker_angle_step is not None:
         options["tracker"]["angle_step_deg"] = a.tracker_angle_step
+    options["correspondence"] = json.loads(a.corr_options)
     if a.corr_max_angle is not None:
-        options["correspondence"] = {"max_angle_deg": a.corr_max_angle}
+        options["correspondence"]["max_angle_deg"] = a.corr_max_angle
     pipes = []
     for i in range(a.annotations):
         ref = rollout("training", ANNOTATION_SEED0 + i, cache, env_kwargs=TRAINING)
