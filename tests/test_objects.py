@@ -196,6 +196,21 @@ def test_place_target_moves_with_the_seed_and_carries_its_landmarks():
     assert np.ptp(np.array(spots), axis=0).max() > 0.05
 
 
+def test_a_large_target_finds_room_beside_an_object_near_the_spawn_edge():
+    # Radius 0.08 m: on seed 2002 no draw keeps the full 4 cm gap (lerobot-eval crashed there).
+    from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
+
+    env = XarmPlaceEnv(target_radius=0.08, render_depth=False)
+    try:
+        env.reset(seed=2002)
+        gap = np.linalg.norm(env.target_pos[:2] - env.object_pos[:2]) - 0.08 - env.shape.footprint_radius
+        assert 0.0 < gap < 0.04, gap
+        ok, _ = run_expert_episode(env, seed=2002, max_steps=400)
+        assert ok
+    finally:
+        env.close()
+
+
 @pytest.mark.parametrize(("flags", "message"), [
     (["--env.task=XarmPlace-v0", "--env.target_radius=0.01"], "target_radius=0.01 m: use"),
     (["--env.task=XarmPush-v0"], "unknown xArm task 'XarmPush-v0'"),

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, LANDMARK_OBJECTS, XarmLiftEnv
-from lerobot_p3po.sims.xarm.objects import CORNER_SIGNS
+from lerobot_p3po.sims.xarm.objects import CORNER_SIGNS, SceneError
 from lerobot_p3po.sims.xarm.scene import CUBE_DEFAULT_XY, DEFAULT_TARGET_RGBA, TABLE_TOP_Z, TARGET_HALF_THICKNESS
 
 # The target's landmarks: its top's centre and four points on its rim, at 45 degrees in the
@@ -57,13 +57,21 @@ class XarmPlaceEnv(XarmLiftEnv):
 
     def _place_target(self, object_xy: np.ndarray) -> list[tuple[np.ndarray, float]]:
         lo, hi = _TARGET_BOX
-        gap = self.target_radius + self.shape.footprint_radius + _MIN_GAP
+        touch = self.target_radius + self.shape.footprint_radius  # nearer: the object stands on the disc
+        best, best_d = None, -1.0
         for _ in range(2000):
             xy = CUBE_DEFAULT_XY + self.np_random.uniform(lo, hi)
-            if np.linalg.norm(xy - object_xy) >= gap:
+            d = float(np.linalg.norm(xy - object_xy))
+            if d > best_d:
+                best, best_d = xy, d
+            if d >= touch + _MIN_GAP:
                 break
-        else:  # pragma: no cover - the box is wide enough for any allowed radius
-            raise RuntimeError("no room for the target")
+        # A big disc beside an object near the box's edge may not keep the full gap anywhere in the
+        # box (radius 0.08 m, seed 2002): the farthest draw is taken if at least they do not touch.
+        if best_d < touch:
+            raise SceneError(f"no room for a target of radius {self.target_radius} m beside the object: "
+                             "use a smaller --env.target_radius or --env.cube_xy_range")
+        xy = best
         self.model.body_pos[self._target_body] = [*xy, TABLE_TOP_Z + TARGET_HALF_THICKNESS]
         return [(xy, self.target_radius)]
 
