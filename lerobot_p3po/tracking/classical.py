@@ -120,7 +120,7 @@ def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sig
 class _Object:
     """Tracking state of one group of points."""
 
-    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, aperture: float = 0.0):
+    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, aperture: float):
         m = build_model(lab, pts, index)
         self.index, self.hue_ab, self.chroma = m.index, m.hue_ab, m.chroma
         self.flat = m.flat  # flat background or table: no search can place it, it is held
