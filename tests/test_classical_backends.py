@@ -290,3 +290,25 @@ def test_settle_frames_find_an_object_that_jumps_after_the_first_frame():
     assert max(errors[1]) < 1.5 and min(errors[0]) > 20.0, errors
     with pytest.raises(P3POError, match="settle_frames"):
         PipelineSettings(settle_frames=-1).validate()
+
+
+def test_a_faint_tint_of_the_reference_hue_is_not_taken_for_the_recoloured_object():
+    """A terracotta disc was annotated; it comes back blue, and a tan stand of the same outline
+    (the reference hue, faint) lies elsewhere. The hue channel's NCC, blind to amplitude, matches the
+    stand as well as the disc: the search must see that the stand holds a fraction of the hue."""
+    def discs(spots):
+        img = np.full((96, 128, 3), 150, np.uint8)
+        yy, xx = np.mgrid[0:96, 0:128]
+        for (x, y), rgb in spots:
+            img[(xx - x) ** 2 + (2 * (yy - y)) ** 2 <= 14**2] = rgb  # an ellipse: a disc seen obliquely
+        return img
+
+    ref = discs([((40, 40), (190, 90, 50))])
+    pts = np.array([[40, 40], [28, 40]], np.float32)  # centre and rim
+    ann = Annotation(points=pts.tolist(), labels=["center", "rim"], image_size=[96, 128], image=ref)
+    new = discs([((48, 44), (50, 80, 210)), ((100, 70), (170, 130, 100))])  # blue near, tan far
+    truth = pts + [8, 4]
+    found = ClassicalCorrespondence(ann)(new)
+    assert np.abs(found - truth).max() < 1.5, found
+    blind = ClassicalCorrespondence(ann, ClassicalCorrespondence.Options(hue_min_strength=0.0))(new)
+    assert np.abs(blind - truth).max() > 20, blind  # without the check the stand wins

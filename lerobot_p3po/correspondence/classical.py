@@ -150,6 +150,23 @@ def match_model(
     return best
 
 
+def hue_strength(model: ObjectModel, image_ch: np.ndarray, x: float, y: float, scale: float, angle: float = 0.0) -> float:
+    """Mean reference-hue likelihood over the model's silhouette placed with its centre at (x, y),
+    as a share of the reference's own. NCC is blind to amplitude: a faintly tinted region of the
+    right outline (a tan wooden stand where a terracotta disc was annotated) matches the hue
+    channel's pattern as well as the object does, but holds a fraction of its hue."""
+    th, tw = model.template.shape[:2]
+    _, v, at = warp(model.template[..., 2:3], model.mask, [(tw - 1) / 2, (th - 1) / 2], scale, angle)
+    h, w = image_ch.shape[:2]
+    x0, y0 = int(round(x)) - at[0], int(round(y)) - at[1]
+    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x0 + v.shape[1], w), min(y0 + v.shape[0], h)
+    inside = v[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
+    ref = float(model.template[..., 2][model.mask].mean())
+    if not inside.any() or ref <= 0:
+        return 0.0
+    return float(image_ch[cy0:cy1, cx0:cx1, 2][inside].mean()) / ref
+
+
 def place_points(model: ObjectModel, x: float, y: float, scale: float, angle: float = 0.0, pivot=None) -> np.ndarray:
     """The model's points when its pivot (default the template's centre) lands at (x, y), scaled
     and turned."""
@@ -221,6 +238,13 @@ class ClassicalCorrespondenceOptions:
     hue_min_score: float = 0.6
     """Coarse search by the reference hue is trusted above this NCC; below it the object's colour
     changed and the search falls back to colourfulness alone."""
+    hue_min_strength: float = 0.55
+    """... and only where the match holds this share of the reference's hue (its mean likelihood
+    over the silhouette): NCC ignores amplitude, so a faintly tinted region of a like outline also
+    scores high. On the xArm place scene a tan stand holds 0.44 of a terracotta target's hue; the
+    target and the objects themselves hold 0.64 (a capsule where a box was annotated) to 1.06
+    (RESULTS.md, fourteenth session). Below it the colourfulness search runs, which finds the
+    object too when nothing else in the scene is coloured: a false alarm costs little."""
     prior_sigma: float = 0.05
     """When the colour changed, every coloured object matches colourfulness alike (a yellow cube
     among red and blue ones, where a teal one was annotated): the one nearer to where the object
@@ -299,7 +323,7 @@ class ClassicalCorrespondence:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
                 x, y, s, a, sc = match_model(m, small, None, coarse, (0.0, 0.0, 1.0), angles=self.angles,
                                              prefer_upright=up)
-                if sc < self.options.hue_min_score:
+                if sc < self.options.hue_min_score or hue_strength(m, small, x, y, s, a) < self.options.hue_min_strength:
                     o = self.options
                     diag = float(np.hypot(*small.shape[:2]))
                     prior = ((m.box[0] + (tw - 1) / 2 - (k - 1) / 2) / k, (m.box[1] + (th - 1) / 2 - (k - 1) / 2) / k,
