@@ -6,6 +6,9 @@ objects are won or lost; it runs in seconds, where a propagation + training + ev
     python benchmarks/first_frame_probe.py benchmarks/out/axes/lift/demos \
         benchmarks/out/axes/lift/annotation.json [--options '{"max_angle_deg": 90}']
 
+ROOT may also be `env:TASK` (XarmLift-v0, XarmPlace-v0): the first frames are the env's resets for
+`--seeds A-B` with `--env_kwargs JSON` (a condition no dataset was recorded for, e.g. a new target).
+
 Prints per point the median and p90 pixel error and the share within 5 px over the episodes (visible
 landmarks only), and the worst episodes.
 """
@@ -25,32 +28,58 @@ from lerobot_p3po.dataset.columns import LANDMARKS_PX, LANDMARKS_VISIBLE, read_c
 from lerobot_p3po.dataset.frames import episode_frames
 
 
+def dataset_first_frames(a, ann):
+    """(episode, first frame, landmark pixels, visible) of each chosen episode of a recorded dataset."""
+    ds = LeRobotDataset("local/probe", root=a.root)
+    names = ds.meta.features[LANDMARKS_VISIBLE]["names"]
+    cols = [names.index(n) for n in ann.landmarks]
+    gt = read_columns(ds.root, [LANDMARKS_PX, LANDMARKS_VISIBLE, "episode_index", "frame_index"])
+    eps = range(ds.meta.total_episodes) if a.episodes == "all" else [int(e) for e in a.episodes.split(",")]
+    for ep in eps:
+        row = np.flatnonzero((gt["episode_index"] == ep) & (gt["frame_index"] == 0))[0]
+        rgb, _ = episode_frames(ds, ep, ann.camera, frames=[0])
+        yield ep, rgb[0], gt[LANDMARKS_PX][row].reshape(-1, 2)[cols], gt[LANDMARKS_VISIBLE][row].astype(bool)[cols]
+
+
+def env_first_frames(a, ann):
+    """(seed, reset frame, landmark pixels, visible) of the env `env:TASK` for each seed of --seeds."""
+    import gymnasium as gym
+
+    import lerobot_p3po.sims.xarm as xarm
+
+    env = gym.make(f"{xarm.GYM_NAMESPACE}/{a.root[4:]}", **json.loads(a.env_kwargs)).unwrapped
+    cols = [list(env.landmark_names).index(n) for n in ann.landmarks]
+    first, last = (int(v) for v in a.seeds.split("-"))
+    try:
+        for seed in range(first, last + 1):
+            obs, _ = env.reset(seed=seed)
+            yield seed, obs["pixels"], obs["landmarks_px"].reshape(-1, 2)[cols], obs["landmarks_visible"][cols] > 0.5
+    finally:
+        env.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("root", help="a dataset recorded by `lerobot-p3po record` (with landmark columns)")
+    ap.add_argument("root", help="a dataset recorded by `lerobot-p3po record` (with landmark columns), or env:TASK")
     ap.add_argument("annotation")
     ap.add_argument("--episodes", default="all", help="comma-separated indices, or all")
     ap.add_argument("--backend", default="classical")
     ap.add_argument("--options", default="{}", help="correspondence options, JSON (default: the backend's)")
     ap.add_argument("--per_episode", action="store_true", help="also print every episode's errors")
+    ap.add_argument("--seeds", default="2000-2009", help="env:TASK only: first-last seed")
+    ap.add_argument("--env_kwargs", default="{}", help="env:TASK only: the env's keyword arguments, JSON")
     a = ap.parse_args(argv)
-    ds = LeRobotDataset("local/probe", root=a.root)
     ann = Annotation.load(a.annotation)
-    names = ds.meta.features[LANDMARKS_VISIBLE]["names"]
-    cols = [names.index(n) for n in ann.landmarks]
-    gt = read_columns(ds.root, [LANDMARKS_PX, LANDMARKS_VISIBLE, "episode_index", "frame_index"])
     corr = make_correspondence(a.backend, ann, json.loads(a.options))
-    eps = range(ds.meta.total_episodes) if a.episodes == "all" else [int(e) for e in a.episodes.split(",")]
-    errs, seen, took = [], [], 0.0
-    for ep in eps:
-        row = np.flatnonzero((gt["episode_index"] == ep) & (gt["frame_index"] == 0))[0]
-        rgb, _ = episode_frames(ds, ep, ann.camera, frames=[0])
+    first_frames = env_first_frames(a, ann) if a.root.startswith("env:") else dataset_first_frames(a, ann)
+    errs, seen, eps, took = [], [], [], 0.0
+    for ep, rgb, px, visible in first_frames:
         t0 = time.perf_counter()
-        pts = np.asarray(corr(rgb[0]), np.float32).reshape(-1, 2)
+        pts = np.asarray(corr(rgb), np.float32).reshape(-1, 2)
         took += time.perf_counter() - t0
-        truth = gt[LANDMARKS_PX][row].reshape(-1, 2)[cols]
-        errs.append(np.linalg.norm(pts - truth, axis=-1))
-        seen.append(gt[LANDMARKS_VISIBLE][row].astype(bool)[cols])
+        errs.append(np.linalg.norm(pts - px, axis=-1))
+        seen.append(visible)
+        eps.append(ep)
     err, seen = np.array(errs), np.array(seen)
     if a.per_episode:
         for ep, e, v in zip(eps, err, seen, strict=True):
@@ -64,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         print(line(n, err[seen[:, k], k]))
     print(line("all", err[seen]) + f"  ({len(err)} episodes, {1000 * took / len(err):.0f} ms a frame)")
     worst_err = np.where(seen, err, 0).max(1)
-    ids = list(eps)
+    ids = eps
     print("worst episodes: " + ", ".join(f"{ids[i]} ({worst_err[i]:.1f} px)" for i in np.argsort(-worst_err)[:5]))
     return 0
 
