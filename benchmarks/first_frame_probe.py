@@ -7,7 +7,9 @@ objects are won or lost; it runs in seconds, where a propagation + training + ev
         benchmarks/out/axes/lift/annotation.json [--options '{"max_angle_deg": 90}']
 
 ROOT may also be `env:TASK` (XarmLift-v0, XarmPlace-v0): the first frames are the env's resets for
-`--seeds A-B` with `--env_kwargs JSON` (a condition no dataset was recorded for, e.g. a new target).
+`--seeds A-B` with `--env_kwargs JSON` (a condition no dataset was recorded for, e.g. a new target);
+with `--annotate_seed S` the annotation's landmarks are re-clicked from the ground truth of seed S's
+reset frame (another resolution, another annotated episode).
 
 Prints per point the median and p90 pixel error and the share within 5 px over the episodes (visible
 landmarks only), and the worst episodes.
@@ -68,8 +70,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--per_episode", action="store_true", help="also print every episode's errors")
     ap.add_argument("--seeds", default="2000-2009", help="env:TASK only: first-last seed")
     ap.add_argument("--env_kwargs", default="{}", help="env:TASK only: the env's keyword arguments, JSON")
+    ap.add_argument("--annotate_seed", type=int, default=None,
+                    help="env:TASK only: annotate the landmarks from this seed's reset frame instead")
     a = ap.parse_args(argv)
     ann = Annotation.load(a.annotation)
+    if a.annotate_seed is not None:
+        a_seeds, a.seeds = a.seeds, f"{a.annotate_seed}-{a.annotate_seed}"
+        _, rgb, px, _ = next(iter(env_first_frames(a, ann)))
+        a.seeds = a_seeds
+        ann = Annotation(points=px.tolist(), labels=list(ann.landmarks), image_size=list(rgb.shape[:2]),
+                         landmarks=list(ann.landmarks), object_ids=ann.object_ids, image=rgb)
     corr = make_correspondence(a.backend, ann, json.loads(a.options))
     first_frames = env_first_frames(a, ann) if a.root.startswith("env:") else dataset_first_frames(a, ann)
     errs, seen, eps, took = [], [], [], 0.0
