@@ -13,11 +13,12 @@ import sys
 import numpy as np
 import pyarrow.parquet as pq
 
-from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES
 
 root = sys.argv[1] if len(sys.argv) > 1 else "benchmarks/out/xarm_lift_kp"
 t = pq.read_table(sorted(glob.glob(root + "/data/*/*.parquet"))).to_pandas()
-feat = json.load(open(root + "/meta/info.json"))["features"]["observation.keypoints"]
+features = json.load(open(root + "/meta/info.json"))["features"]
+feat = features["observation.keypoints"]
+LANDMARK_NAMES = features["observation.landmarks_visible"]["names"]  # the recorded task's landmarks
 if feat["info"]["frame"] != "camera":
     sys.exit("compare camera-frame keypoints (propagate --frame=camera)")
 labels = feat["info"]["p3po_annotation"]["labels"]
@@ -40,3 +41,16 @@ print("|---|---|---|---|---|---|---|")
 for i, n in enumerate(labels):
     print(f"| {n} | {med(err[:, i])} | {np.percentile(err[:, i], 90):.2f} | {med(err_z[:, i])} | "
           f"{med(err[vis[:, i], i])} | {med(err[~vis[:, i], i])} | {np.median(jitter[:, i]):.3f} |")
+
+# The object's turn as the points give it: the direction between two diagonal top corners (the
+# grasp axis follows from it), against the ground truth's; what a policy must read the wrist's yaw from.
+pair = [labels.index(n) for n in ("object_top_corner_pp", "object_top_corner_mm") if n in labels]
+if len(pair) == 2:
+    d_kp, d_gt = kp[:, pair[0]] - kp[:, pair[1]], gt[:, pair[0]] - gt[:, pair[1]]
+    cos = np.sum(d_kp * d_gt, -1) / np.maximum(np.linalg.norm(d_kp, axis=-1) * np.linalg.norm(d_gt, axis=-1), 1e-9)
+    turn = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    first = t["frame_index"].values == 0
+    print(f"\nobject_top_corner_pp - object_top_corner_mm direction error (3D, degrees): every frame median "
+          f"{np.median(turn):.1f}, p90 {np.percentile(turn, 90):.1f}; first frames median {np.median(turn[first]):.1f}, "
+          f"p90 {np.percentile(turn[first], 90):.1f}, over 15 degrees on {int(np.sum(turn[first] > 15))} of "
+          f"{int(first.sum())} episodes")
