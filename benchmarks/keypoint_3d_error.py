@@ -47,10 +47,11 @@ for i, n in enumerate(labels):
 pair = [labels.index(n) for n in ("object_top_corner_pp", "object_top_corner_mm") if n in labels]
 if len(pair) == 2:
     d_kp, d_gt = kp[:, pair[0]] - kp[:, pair[1]], gt[:, pair[0]] - gt[:, pair[1]]
-    cos = np.sum(d_kp * d_gt, -1) / np.maximum(np.linalg.norm(d_kp, axis=-1) * np.linalg.norm(d_gt, axis=-1), 1e-9)
+    norms = np.linalg.norm(d_kp, axis=-1) * np.linalg.norm(d_gt, axis=-1)
+    cos = np.sum(d_kp * d_gt, -1) / np.maximum(norms, 1e-9)
     turn = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     first = t["frame_index"].values == 0
+    t0 = turn[first]
     print(f"\nobject_top_corner_pp - object_top_corner_mm direction error (3D, degrees): every frame median "
-          f"{np.median(turn):.1f}, p90 {np.percentile(turn, 90):.1f}; first frames median {np.median(turn[first]):.1f}, "
-          f"p90 {np.percentile(turn[first], 90):.1f}, over 15 degrees on {int(np.sum(turn[first] > 15))} of "
-          f"{int(first.sum())} episodes")
+          f"{np.median(turn):.1f}, p90 {np.percentile(turn, 90):.1f}; first frames median {np.median(t0):.1f}, "
+          f"p90 {np.percentile(t0, 90):.1f}, over 15 degrees on {int(np.sum(t0 > 15))} of {len(t0)} episodes")

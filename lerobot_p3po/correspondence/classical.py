@@ -150,7 +150,8 @@ def match_model(
     return best
 
 
-def hue_strength(model: ObjectModel, image_ch: np.ndarray, x: float, y: float, scale: float, angle: float = 0.0) -> float:
+def hue_strength(model: ObjectModel, image_ch: np.ndarray, x: float, y: float, scale: float,
+                 angle: float = 0.0) -> float:
     """Mean reference-hue likelihood over the model's silhouette placed with its centre at (x, y),
     as a share of the reference's own. NCC is blind to amplitude: a faintly tinted region of the
     right outline (a tan wooden stand where a terracotta disc was annotated) matches the hue
@@ -323,8 +324,8 @@ class ClassicalCorrespondence:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
                 x, y, s, a, sc = match_model(m, small, None, coarse, (0.0, 0.0, 1.0), angles=self.angles,
                                              prefer_upright=up)
-                if sc < self.options.hue_min_score or hue_strength(m, small, x, y, s, a) < self.options.hue_min_strength:
-                    o = self.options
+                o = self.options
+                if sc < o.hue_min_score or hue_strength(m, small, x, y, s, a) < o.hue_min_strength:
                     diag = float(np.hypot(*small.shape[:2]))
                     prior = ((m.box[0] + (tw - 1) / 2 - (k - 1) / 2) / k, (m.box[1] + (th - 1) / 2 - (k - 1) / 2) / k,
                              o.prior_sigma * diag, o.prior_weight) if o.prior_weight > 0 else None
