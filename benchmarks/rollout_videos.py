@@ -3,7 +3,7 @@ the policy saw (tracked online, a colour per point, hollow when flagged hidden) 
 ground-truth landmarks as crosses. The same loop as lerobot-eval (its processors, select_action).
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/rollout_videos.py --policy CKPT [--seed 1000] \
-        [--tries 10] [--env '{"num_distractors": 2}'] [--out benchmarks/figures]
+        [--tries 10] [--env '{"num_distractors": 2}'] [--task XarmPlace-v0] [--out benchmarks/figures]
 
 Writes <out>/<name>_success.mp4, <name>_failure.mp4 and a contact sheet <name>_rollouts.png
 (6 frames of each), from the first success and the first failure among seeds seed .. seed+tries-1.
@@ -25,7 +25,10 @@ import numpy as np
 import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm)
 from lerobot_p3po.sims.rollout import load_policy, rollout
 from lerobot_p3po.sims.xarm import XarmLiftEnv
+from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
 from lerobot_p3po.visualize import write_mp4
+
+TASKS = {"XarmLift-v0": (XarmLiftEnv, 250), "XarmPlace-v0": (XarmPlaceEnv, 400)}  # env class, episode steps
 
 
 def main() -> None:
@@ -33,15 +36,17 @@ def main() -> None:
     p.add_argument("--policy", required=True, help="a P3-PO checkpoint (pretrained_model directory)")
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--tries", type=int, default=10)
-    p.add_argument("--env", default="{}", help="XarmLiftEnv arguments as JSON, e.g. '{\"num_distractors\": 2}'")
+    p.add_argument("--env", default="{}", help="the env's arguments as JSON, e.g. '{\"num_distractors\": 2}'")
+    p.add_argument("--task", default="XarmLift-v0", choices=sorted(TASKS))
     p.add_argument("--name", default="p3po")
     p.add_argument("--out", default="benchmarks/figures")
     a = p.parse_args()
     policy, pre, post = load_policy(a.policy)
-    env = XarmLiftEnv(**json.loads(a.env))
+    env_cls, steps = TASKS[a.task]
+    env = env_cls(**json.loads(a.env))
     found: dict[str, tuple[int, list]] = {}
     for seed in range(a.seed, a.seed + a.tries):
-        ok, _, frames = rollout(policy, pre, post, env, seed)
+        ok, _, frames = rollout(policy, pre, post, env, seed, max_steps=steps)
         kind = "success" if ok else "failure"
         print(f"seed {seed}: {kind} after {len(frames)} steps", flush=True)
         found.setdefault(kind, (seed, frames))

@@ -256,6 +256,12 @@ class ClassicalCorrespondenceOptions:
     the xArm sim's seeds 93000-93005 (RESULTS.md, session 7: held-out seeds reported there)."""
     refine_max_px: float = 4.0
     """A point's own patch may move it at most this far from the object-level placement."""
+    refine_min_score: float = 0.8
+    """... and only where its patch matches with at least this NCC per channel: a neighbour that
+    touches the object in the image (a distractor just behind it) changes the patch's edges, and
+    the best of a poor match is a move to nowhere. xArm place with 2 distractors, held-out seeds
+    3000-3029: `object_top_center` p90 3.14 -> 1.13 px; the lift's 30 first frames unchanged
+    (their patches match at >= 0.8; benchmarks/RESULTS.md, fourteenth session)."""
     aperture: float = 0.2
     """A point's own patch moves it only along the directions it pins down (structure-tensor
     eigenvalue >= this share of the largest; 0: any direction). On 30 first frames of turned cubes
@@ -348,7 +354,10 @@ class ClassicalCorrespondence:
                 x, y, s, a = x2, y2, s2, a2
             pred = place_points(m, x, y, s, a)
             ref, rs = refine_points(m, ch, pred, s, a, weights, aperture=self.options.aperture)
-            ok = np.isfinite(rs) & (np.linalg.norm(ref - pred, axis=1) <= self.options.refine_max_px)
+            o = self.options
+            used = sum(1 for c in weights if c)  # the score is a sum over the channels used
+            ok = (np.isfinite(rs) & (rs >= o.refine_min_score * used)
+                  & (np.linalg.norm(ref - pred, axis=1) <= o.refine_max_px))
             pred[ok] = ref[ok]
             self.last_scores.append(score)
             out[m.index] = pred
