@@ -312,3 +312,26 @@ def test_a_faint_tint_of_the_reference_hue_is_not_taken_for_the_recoloured_objec
     assert np.abs(found - truth).max() < 1.5, found
     blind = ClassicalCorrespondence(ann, ClassicalCorrespondence.Options(hue_min_strength=0.0))(new)
     assert np.abs(blind - truth).max() > 20, blind  # without the check the stand wins
+
+
+def test_a_distractor_touching_the_object_does_not_drag_its_points():
+    """A real annotation (`lerobot-p3po annotate --from_landmarks` on frame 0 of a recorded place
+    demonstration, its reference image decoded from the dataset's video). On seed 2009 with 2
+    distractors a blue one stands just behind the cube in the image: the top centre's patch sees blue
+    where the reference saw the table, matches poorly, and must not move the point."""
+    from pathlib import Path
+
+    from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
+
+    ann = Annotation.load(Path(__file__).parent / "data" / "place_annotation.json")
+    env = XarmPlaceEnv(num_distractors=2)
+    try:
+        obs, _ = env.reset(seed=2009)
+    finally:
+        env.close()
+    truth = obs["landmarks_px"].reshape(-1, 2)[[list(env.landmark_names).index(n) for n in ann.landmarks]]
+    err = {t: np.linalg.norm(ClassicalCorrespondence(ann, ClassicalCorrespondence.Options(refine_min_score=t))(
+        obs["pixels"]) - truth, axis=1) for t in (0.0, ClassicalCorrespondence.Options().refine_min_score)}
+    new = err[ClassicalCorrespondence.Options().refine_min_score]
+    assert err[0.0][0] > 2.0, err  # any match taken: the top centre slides 2-3 px
+    assert new[0] < 1.0 and new.max() < 1.5, err
