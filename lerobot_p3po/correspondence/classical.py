@@ -309,7 +309,8 @@ class ClassicalCorrespondence:
         lab = to_lab(image)
         out = np.zeros((self.num_points, 2), np.float32)
         self.last_scores = []
-        up = self.options.prefer_upright
+        o = self.options
+        up = o.prefer_upright
         for m in self.models:
             th, tw = m.template.shape[:2]
             if m.flat:
@@ -330,7 +331,6 @@ class ClassicalCorrespondence:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
                 x, y, s, a, sc = match_model(m, small, None, coarse, (0.0, 0.0, 1.0), angles=self.angles,
                                              prefer_upright=up)
-                o = self.options
                 if sc < o.hue_min_score or hue_strength(m, small, x, y, s, a) < o.hue_min_strength:
                     diag = float(np.hypot(*small.shape[:2]))
                     prior = ((m.box[0] + (tw - 1) / 2 - (k - 1) / 2) / k, (m.box[1] + (th - 1) / 2 - (k - 1) / 2) / k,
@@ -353,8 +353,7 @@ class ClassicalCorrespondence:
             if np.isfinite(score):
                 x, y, s, a = x2, y2, s2, a2
             pred = place_points(m, x, y, s, a)
-            ref, rs = refine_points(m, ch, pred, s, a, weights, aperture=self.options.aperture)
-            o = self.options
+            ref, rs = refine_points(m, ch, pred, s, a, weights, aperture=o.aperture)
             used = sum(1 for c in weights if c)  # the score is a sum over the channels used
             ok = (np.isfinite(rs) & (rs >= o.refine_min_score * used)
                   & (np.linalg.norm(ref - pred, axis=1) <= o.refine_max_px))
