@@ -43,15 +43,14 @@ def dataset_first_frames(a, ann):
         yield ep, rgb[0], gt[LANDMARKS_PX][row].reshape(-1, 2)[cols], gt[LANDMARKS_VISIBLE][row].astype(bool)[cols]
 
 
-def env_first_frames(a, ann):
-    """(seed, reset frame, landmark pixels, visible) of the env `env:TASK` for each seed of --seeds."""
+def env_first_frames(a, landmarks, first: int, last: int):
+    """(seed, reset frame, landmark pixels, visible) of the env `env:TASK` for seeds first..last."""
     import gymnasium as gym
 
     import lerobot_p3po.sims.xarm as xarm
 
     env = gym.make(f"{xarm.GYM_NAMESPACE}/{a.root[4:]}", **json.loads(a.env_kwargs)).unwrapped
-    cols = [list(env.landmark_names).index(n) for n in ann.landmarks]
-    first, last = (int(v) for v in a.seeds.split("-"))
+    cols = [list(env.landmark_names).index(n) for n in landmarks]
     try:
         for seed in range(first, last + 1):
             obs, _ = env.reset(seed=seed)
@@ -75,13 +74,16 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     ann = Annotation.load(a.annotation)
     if a.annotate_seed is not None:
-        a_seeds, a.seeds = a.seeds, f"{a.annotate_seed}-{a.annotate_seed}"
-        _, rgb, px, _ = next(iter(env_first_frames(a, ann)))
-        a.seeds = a_seeds
-        ann = Annotation(points=px.tolist(), labels=list(ann.landmarks), image_size=list(rgb.shape[:2]),
+        frames = env_first_frames(a, ann.landmarks, a.annotate_seed, a.annotate_seed)
+        _, rgb, px, _ = next(frames)
+        frames.close()  # its env
+        ann = Annotation(points=px.tolist(), labels=list(ann.labels), image_size=list(rgb.shape[:2]),
                          landmarks=list(ann.landmarks), object_ids=ann.object_ids, image=rgb)
     corr = make_correspondence(a.backend, ann, json.loads(a.options))
-    first_frames = env_first_frames(a, ann) if a.root.startswith("env:") else dataset_first_frames(a, ann)
+    if a.root.startswith("env:"):
+        first_frames = env_first_frames(a, ann.landmarks, *(int(v) for v in a.seeds.split("-")))
+    else:
+        first_frames = dataset_first_frames(a, ann)
     errs, seen, eps, took = [], [], [], 0.0
     for ep, rgb, px, visible in first_frames:
         t0 = time.perf_counter()
@@ -103,8 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         print(line(n, err[seen[:, k], k]))
     print(line("all", err[seen]) + f"  ({len(err)} episodes, {1000 * took / len(err):.0f} ms a frame)")
     worst_err = np.where(seen, err, 0).max(1)
-    ids = eps
-    print("worst episodes: " + ", ".join(f"{ids[i]} ({worst_err[i]:.1f} px)" for i in np.argsort(-worst_err)[:5]))
+    print("worst episodes: " + ", ".join(f"{eps[i]} ({worst_err[i]:.1f} px)" for i in np.argsort(-worst_err)[:5]))
     return 0
 
 

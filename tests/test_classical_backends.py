@@ -330,8 +330,9 @@ def test_a_distractor_touching_the_object_does_not_drag_its_points():
     finally:
         env.close()
     truth = obs["landmarks_px"].reshape(-1, 2)[[list(env.landmark_names).index(n) for n in ann.landmarks]]
+    default = ClassicalCorrespondence.Options().refine_min_score
     err = {t: np.linalg.norm(ClassicalCorrespondence(ann, ClassicalCorrespondence.Options(refine_min_score=t))(
-        obs["pixels"]) - truth, axis=1) for t in (0.0, ClassicalCorrespondence.Options().refine_min_score)}
-    new = err[ClassicalCorrespondence.Options().refine_min_score]
+        obs["pixels"]) - truth, axis=1) for t in (0.0, default)}
+    new = err[default]
     assert err[0.0][0] > 2.0, err  # any match taken: the top centre slides 2-3 px
     assert new[0] < 1.0 and new.max() < 1.5, err
