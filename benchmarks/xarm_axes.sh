@@ -6,7 +6,9 @@
 # shape with a new colour and 2 distractors. Place: 30 demonstrations with the cube and the default
 # target; evaluated in-domain, with a new object shape, a new target colour and size, 2 distractors.
 # One annotation per task (the ground truth of episode 0, frame 0); P3-PO (3D, the policy's
-# defaults) and the landmark oracle; 30 lerobot-eval episodes per cell (seeds from 2000).
+# defaults), the landmark oracle and ACT (METHODS=act: the converged image baseline of
+# benchmarks/image_baselines.sh, on the same demonstrations re-rendered at 96 px without depth,
+# ACT_STEPS steps, a checkpoint every ACT_SAVE); 30 lerobot-eval episodes per cell (seeds from 2000).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -15,11 +17,16 @@ OUT=${BENCH_OUT:-benchmarks/out/axes}
 N_DEMOS=${N_DEMOS:-30}
 N_EVAL=${N_EVAL:-30}
 P3PO_STEPS=${P3PO_STEPS:-5000}
+# The lift's ACT plateaued after ~10k steps (ninth session: 8/10 at 10k, 7/10 at 15k and 20k).
+ACT_STEPS=${ACT_STEPS:-12000}
+ACT_SAVE=${ACT_SAVE:-4000}
 METHODS=${METHODS:-p3po oracle}
 TASKS=${TASKS:-lift place}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
 CK=checkpoints/last/pretrained_model
+source benchmarks/baseline_flags.sh
+ENV96=(--env.observation_height=96 --env.observation_width=96 --env.render_depth=false)
 
 YELLOW='[0.9,0.8,0.15,1]'
 declare -A TRAIN=(
@@ -62,7 +69,27 @@ for task in $TASKS; do
     | tee "$d/score.txt"
   [ -d "$d/oracle_data" ] || $PY benchmarks/make_oracle_dataset.py "$d/kp" "$d/oracle_data"
   for m in $METHODS; do
-    if [ ! -d "$d/train_$m/$CK" ]; then
+    if [ "$m" = act ]; then
+      [ -d "$d/demos_96" ] || { echo "[axes] $task: recording $N_DEMOS demonstrations at 96 px"; $BIN/lerobot-p3po record \
+        --env.type=xarm "${flags[@]}" "${ENV96[@]}" --dataset.repo_id="local/axes_${task}_96" --dataset.root="$d/demos_96" \
+        --num_episodes="$N_DEMOS" --seed=0 > "$d/record_96.log" 2>&1; }
+      [ -d "$d/demos_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$d/demos_96" "$d/demos_96_rgb"
+      last=$(cat "$d/train_act/checkpoints/last/training_state/training_step.json" 2>/dev/null | $PY -c \
+        'import json,sys; print(json.load(sys.stdin)["step"])' 2>/dev/null || echo 0)
+      if [ "$last" -lt "$ACT_STEPS" ] && [ -d "$d/train_act/checkpoints/last" ]; then
+        echo "[axes] $task: resuming act at step $last of $ACT_STEPS"
+        $BIN/lerobot-train --config_path="$d/train_act/$CK/train_config.json" --resume=true --steps="$ACT_STEPS" \
+          >> "$d/train_act.log" 2>&1
+      elif [ "$last" -lt "$ACT_STEPS" ]; then
+        rm -rf "$d/train_act"
+        echo "[axes] $task: training act ($ACT_STEPS steps)"
+        # shellcheck disable=SC2046
+        $BIN/lerobot-train $(flags act) --dataset.repo_id="local/axes_${task}_96_rgb" --dataset.root="$d/demos_96_rgb" \
+          --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --steps="$ACT_STEPS" \
+          --save_freq="$ACT_SAVE" --log_freq=250 --output_dir="$d/train_act" > "$d/train_act.log" 2>&1
+      fi
+      env_extra=("${ENV96[@]}")
+    elif [ ! -d "$d/train_$m/$CK" ]; then
       rm -rf "$d/train_$m"
       if [ "$m" = oracle ]; then data=(--policy.keypoints_source=landmarks --dataset.repo_id="local/axes_${task}_oracle"
         --dataset.root="$d/oracle_data"); else data=(--dataset.repo_id="local/axes_${task}_kp" --dataset.root="$d/kp"); fi
@@ -71,6 +98,7 @@ for task in $TASKS; do
         --num_workers=0 --batch_size=64 --steps="$P3PO_STEPS" --save_freq="$P3PO_STEPS" --log_freq=500 \
         --output_dir="$d/train_$m" "${data[@]}" > "$d/train_$m.log" 2>&1
     fi
+    [ "$m" = act ] || env_extra=()
     conds="CONDITIONS_$task[@]"
     for c in "${!conds}"; do
       name=${c%%|*}
@@ -79,7 +107,7 @@ for task in $TASKS; do
       [ -f "$e/eval_info.json" ] && continue
       rm -rf "$e"
       echo "[axes] $task: evaluating $m on $name ($N_EVAL episodes)"
-      $BIN/lerobot-eval --policy.path="$d/train_$m/$CK" --env.type=xarm "${flags[@]}" "${extra[@]}" \
+      $BIN/lerobot-eval --policy.path="$d/train_$m/$CK" --env.type=xarm "${flags[@]}" "${extra[@]}" "${env_extra[@]}" \
         --eval.n_episodes="$N_EVAL" --eval.batch_size=1 --seed=2000 --policy.device=cpu --output_dir="$e" \
         > "$e.log" 2>&1
     done
