@@ -12,7 +12,9 @@ with `--annotate_seed S` the annotation's landmarks are re-clicked from the grou
 reset frame (another resolution, another annotated episode).
 
 Prints per point the median and p90 pixel error and the share within 5 px over the episodes (visible
-landmarks only), and the worst episodes.
+landmarks only), and the worst episodes; with `--direction A,B` also the error (degrees, in the
+image) of the direction from landmark B to landmark A (the two diagonal top corners: the object's
+turn, which a policy reads the wrist's yaw from).
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--env_kwargs", default="{}", help="env:TASK only: the env's keyword arguments, JSON")
     ap.add_argument("--annotate_seed", type=int, default=None,
                     help="env:TASK only: annotate the landmarks from this seed's reset frame instead")
+    ap.add_argument("--direction", default=None, help="A,B: also the error of the image direction B -> A (degrees)")
     a = ap.parse_args(argv)
     ann = Annotation.load(a.annotation)
     if a.annotate_seed is not None:
@@ -84,12 +87,16 @@ def main(argv: list[str] | None = None) -> int:
         first_frames = env_first_frames(a, ann.landmarks, *(int(v) for v in a.seeds.split("-")))
     else:
         first_frames = dataset_first_frames(a, ann)
-    errs, seen, eps, took = [], [], [], 0.0
+    errs, seen, eps, turns, took = [], [], [], [], 0.0
+    ia, ib = (ann.landmarks.index(n) for n in a.direction.split(",")) if a.direction else (None, None)
     for ep, rgb, px, visible in first_frames:
         t0 = time.perf_counter()
         pts = np.asarray(corr(rgb), np.float32).reshape(-1, 2)
         took += time.perf_counter() - t0
         errs.append(np.linalg.norm(pts - px, axis=-1))
+        if ia is not None:
+            u, v = pts[ia] - pts[ib], px[ia] - px[ib]
+            turns.append(abs(np.degrees(np.arctan2(u[0] * v[1] - u[1] * v[0], u @ v))))
         seen.append(visible)
         eps.append(ep)
     err, seen = np.array(errs), np.array(seen)
@@ -104,6 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     for k, n in enumerate(ann.landmarks):
         print(line(n, err[seen[:, k], k]))
     print(line("all", err[seen]) + f"  ({len(err)} episodes, {1000 * took / len(err):.0f} ms a frame)")
+    if turns:
+        t = np.array(turns)
+        print(f"direction {a.direction}: median {np.median(t):.1f} deg, p90 {np.percentile(t, 90):.1f}, "
+              f"over 15 deg on {int((t > 15).sum())} of {len(t)}")
     worst_err = np.where(seen, err, 0).max(1)
     print("worst episodes: " + ", ".join(f"{eps[i]} ({worst_err[i]:.1f} px)" for i in np.argsort(-worst_err)[:5]))
     return 0

@@ -4,9 +4,13 @@ ground-truth landmarks as crosses. The same loop as lerobot-eval (its processors
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/rollout_videos.py --policy CKPT [--seed 1000] \
         [--tries 10] [--env '{"num_distractors": 2}'] [--task XarmPlace-v0] [--out benchmarks/figures]
+        [--seeds 2002,2011]
 
 Writes <out>/<name>_success.mp4, <name>_failure.mp4 and a contact sheet <name>_rollouts.png
-(6 frames of each), from the first success and the first failure among seeds seed .. seed+tries-1.
+(6 frames of each), from the first success and the first failure among seeds seed .. seed+tries-1;
+with --seeds, <name>_seed<S>.mp4 for each of those seeds instead. Every episode prints its trace:
+per point, the error against the ground truth on the frames where the landmark is visible (median,
+max) and the first frame beyond 5 px, i.e. where an episode loses a point.
 """
 
 from __future__ import annotations
@@ -38,19 +42,23 @@ def main() -> None:
     p.add_argument("--tries", type=int, default=10)
     p.add_argument("--env", default="{}", help="the env's arguments as JSON, e.g. '{\"num_distractors\": 2}'")
     p.add_argument("--task", default="XarmLift-v0", choices=sorted(TASKS))
+    p.add_argument("--seeds", help="comma-separated seeds to play and film, instead of --seed/--tries")
     p.add_argument("--name", default="p3po")
     p.add_argument("--out", default="benchmarks/figures")
     a = p.parse_args()
     policy, pre, post = load_policy(a.policy)
     env_cls, steps = TASKS[a.task]
     env = env_cls(**json.loads(a.env))
+    seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else range(a.seed, a.seed + a.tries)
     found: dict[str, tuple[int, list]] = {}
-    for seed in range(a.seed, a.seed + a.tries):
-        ok, _, frames = rollout(policy, pre, post, env, seed, max_steps=steps)
+    for seed in seeds:
+        trace: list = []
+        ok, _, frames = rollout(policy, pre, post, env, seed, max_steps=steps, trace=trace)
         kind = "success" if ok else "failure"
         print(f"seed {seed}: {kind} after {len(frames)} steps", flush=True)
-        found.setdefault(kind, (seed, frames))
-        if len(found) == 2:
+        print_trace(trace, policy)
+        found.setdefault(f"seed{seed}" if a.seeds else kind, (seed, frames))
+        if len(found) == 2 and not a.seeds:
             break
     env.close()
     out = Path(a.out)
@@ -66,6 +74,24 @@ def main() -> None:
     sheet = out / f"{a.name}_rollouts.png"
     cv2.imwrite(str(sheet), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
     print(f"wrote {sheet}")
+
+
+def print_trace(trace: list, policy) -> None:
+    """Per point: error (px) against the ground truth on its visible frames, and where it first
+    exceeds 5 px (the frame, and the point's own flag there)."""
+    if not trace:
+        return
+    ann = policy.keypoint_source().annotation
+    labels = [ann.labels[i] for i in ann.indices_of(ann.camera_names[0])]
+    pts, flags, gt, gt_vis = (np.stack(x) for x in zip(*trace, strict=True))
+    err = np.linalg.norm(pts - gt, axis=-1)  # (frames, points)
+    for j, label in enumerate(labels):
+        e = np.where(gt_vis[:, j], err[:, j], np.nan)
+        far = np.flatnonzero(e > 5)
+        flag = "visible" if len(far) and flags[far[0], j] else "hidden"
+        first = f"first > 5 px at frame {far[0]} (flagged {flag})" if len(far) else ""
+        print(f"  {label:>24}: median {np.nanmedian(e):5.2f} px, max {np.nanmax(e):6.2f}, "
+              f"{len(far):3d} of {int(gt_vis[:, j].sum())} visible frames > 5 px {first}")
 
 
 if __name__ == "__main__":

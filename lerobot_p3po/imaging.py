@@ -21,6 +21,9 @@ import numpy as np
 SALIENCY_LAB = 12.0
 # Colour distance (Lab) within which a pixel shares the colour of the pixels at the points.
 SEED_LAB = 25.0
+# With 3 or more points, a colour (its ab, any lightness) found near one point only, within this
+# distance of nothing near the others, is a neighbour's: a corner's window reaches over the edge.
+SEED_AB_CONSENSUS = 15.0
 # An object whose mean chroma is below this is achromatic (grey, black, white): hue is noise.
 CHROMATIC_MIN = 10.0
 # A template whose matched channels all vary less than this (Lab units, about a camera's noise)
@@ -62,10 +65,28 @@ def object_roi(points: np.ndarray, shape: tuple[int, int], margin_frac: float = 
     return max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
 
 
+def _consensus(seeds: list[np.ndarray]) -> list[np.ndarray]:
+    """Per point, the colours of its window that some other point's window also shows (by ab, so
+    the faces of one object, lit differently, agree): a corner clicked where a differently coloured
+    neighbour touches the object sees the neighbour too, the object's other points do not. Only
+    with 3 or more points (with 2, no majority); unchanged where nothing would be left."""
+    if len(seeds) < 3:
+        return seeds
+    kept = []
+    for i, own in enumerate(seeds):
+        others = np.concatenate([o for j, o in enumerate(seeds) if j != i])
+        if len(own) and len(others):
+            d = np.linalg.norm(own[:, None, 1:] - others[None, :: max(1, len(others) // 256), 1:], axis=-1).min(1)
+            own = own[d < SEED_AB_CONSENSUS]
+        kept.append(own)
+    return kept if sum(len(k) for k in kept) else seeds
+
+
 def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
     """The object in an ROI: pixels that stand out from the ROI's border colour AND share the
-    colours found at the points (a different-coloured neighbour touching the object in the image
-    is left out), in connected regions that touch (within 3 px) one of the points."""
+    colours found at the points (those the points agree on, see `_consensus`: a different-coloured
+    neighbour touching the object in the image is left out), in connected regions that touch
+    (within 3 px) one of the points."""
     border = np.concatenate([lab_roi[0], lab_roi[-1], lab_roi[:, 0], lab_roi[:, -1]])
     bg = np.median(border, axis=0)
     fg = np.linalg.norm(lab_roi - bg, axis=-1) > SALIENCY_LAB
@@ -74,6 +95,7 @@ def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
         ui, vi = int(round(u)), int(round(v))
         win = (slice(max(vi - 2, 0), vi + 3), slice(max(ui - 2, 0), ui + 3))
         seeds.append(lab_roi[win][fg[win]])
+    seeds = _consensus(seeds)
     seeds = np.concatenate(seeds) if seeds else np.zeros((0, 3), np.float32)
     if len(seeds):
         seeds = seeds[:: max(1, len(seeds) // 64)]

@@ -336,3 +336,40 @@ def test_a_distractor_touching_the_object_does_not_drag_its_points():
     new = err[default]
     assert err[0.0][0] > 2.0, err  # any match taken: the top centre slides 2-3 px
     assert new[0] < 1.0 and new.max() < 1.5, err
+
+
+@pytest.mark.parametrize("consensus", [True, False])
+def test_the_tracker_follows_a_lifted_object_that_a_distractor_touched(consensus, monkeypatch):
+    """On seed 2011 with 2 distractors a blue cube touches the teal one in the image, at the corner
+    `object_top_corner_mm` was found on: that point's window sees blue. Unless the object's model
+    keeps only the colours its points agree on, the blue cube joins its silhouette, and once the
+    expert lifts the teal one the track stays with the static blue one (a policy then never sees
+    the object rise: the place task's failures with distractors, RESULTS.md fifteenth session)."""
+    from pathlib import Path
+
+    import lerobot_p3po.imaging as imaging
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+    from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
+
+    if not consensus:
+        monkeypatch.setattr(imaging, "SEED_AB_CONSENSUS", np.inf)
+    ann = Annotation.load(Path(__file__).parent / "data" / "place_annotation.json")
+    env = XarmPlaceEnv(num_distractors=2, render_depth=False)
+    cols = [list(env.landmark_names).index(n) for n in ann.landmarks]
+    frames, truth = [], []
+    try:
+        run_expert_episode(env, seed=2011, max_steps=230,
+                           on_step=lambda obs, _: (frames.append(obs["pixels"]),
+                                                   truth.append(obs["landmarks_px"].reshape(-1, 2)[cols])))
+    finally:
+        env.close()
+    pipe = KeypointPipeline(ann, PipelineSettings(depth="none"))
+    truth = np.array(truth)
+    tracked = np.array([pipe(f, None, None).points_2d[0] for f in frames])
+    err = np.linalg.norm(tracked - truth[:, 0], axis=1)
+    risen = truth[0, 0, 1] - truth[:, 0, 1] > 8  # the top centre 8 px above where it stood
+    assert risen.sum() > 20
+    if consensus:
+        assert np.median(err[risen]) < 3.0, err[risen]
+    else:
+        assert np.median(err[risen]) > 8.0, err[risen]  # held where the object stood

@@ -255,7 +255,8 @@ class ClassicalCorrespondenceOptions:
     """... costing at most this score (colourfulness NCC is 0-1) far away; 0: no prior. Tuned on
     the xArm sim's seeds 93000-93005 (RESULTS.md, session 7: held-out seeds reported there)."""
     refine_max_px: float = 4.0
-    """A point's own patch may move it at most this far from the object-level placement."""
+    """A point's own patch may move it at most this far from the object-level placement (and is
+    searched that far)."""
     refine_min_score: float = 0.8
     """... and only where its patch matches with at least this NCC per channel: a neighbour that
     touches the object in the image (a distractor just behind it) changes the patch's edges, and
@@ -353,7 +354,8 @@ class ClassicalCorrespondence:
             if np.isfinite(score):
                 x, y, s, a = x2, y2, s2, a2
             pred = place_points(m, x, y, s, a)
-            ref, rs = refine_points(m, ch, pred, s, a, weights, aperture=o.aperture)
+            ref, rs = refine_points(m, ch, pred, s, a, weights, search=int(np.ceil(o.refine_max_px)),
+                                    aperture=o.aperture)
             used = sum(1 for c in weights if c)  # the score is a sum over the channels used
             ok = (np.isfinite(rs) & (rs >= o.refine_min_score * used)
                   & (np.linalg.norm(ref - pred, axis=1) <= o.refine_max_px))

@@ -48,9 +48,11 @@ def load_policy(checkpoint: str):
     return policy, pre, post
 
 
-def rollout(policy, pre, post, env, seed: int, max_steps: int = 250,
-            scale: int = 3) -> tuple[bool, list[np.ndarray], list[np.ndarray]]:
-    """Plays one episode; returns (success, raw frames, frames with the tracked points drawn)."""
+def rollout(policy, pre, post, env, seed: int, max_steps: int = 250, scale: int = 3,
+            trace: list | None = None) -> tuple[bool, list[np.ndarray], list[np.ndarray]]:
+    """Plays one episode; returns (success, raw frames, frames with the tracked points drawn). With
+    `trace` (a list), each frame appends (tracked points, their visibility flags, ground-truth pixels,
+    ground-truth visibility) of the drawn camera's points, for tracing where an episode loses them."""
     from lerobot.envs.utils import preprocess_observation
 
     from lerobot_p3po.pipeline import MultiCameraPipeline
@@ -76,6 +78,9 @@ def rollout(policy, pre, post, env, seed: int, max_steps: int = 250,
         image = px if isinstance(px, np.ndarray) else px[camera.removeprefix("observation.images.")]
         raw.append(cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST))
         drawn.append(draw(image, kp.points_2d[pick], kp.visible[pick], labels, gt, scale=scale))
+        if trace is not None and gt is not None:
+            trace.append((kp.points_2d[pick].copy(), kp.visible[pick].copy(), gt.copy(),
+                          obs["landmarks_visible"].reshape(-1)[idx].astype(bool)))
         obs, _, terminated, truncated, info = env.step(action[0].cpu().numpy())
         if terminated or truncated:
             return bool(info["is_success"]), raw, drawn
