@@ -88,10 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         first_frames = dataset_first_frames(a, ann)
     errs, seen, eps, turns, took = [], [], [], [], 0.0
-    if a.direction and (len(a.direction.split(",")) != 2 or not set(a.direction.split(",")) <= set(ann.landmarks)):
+    pair = a.direction.split(",") if a.direction else []
+    if pair and (len(pair) != 2 or not set(pair) <= set(ann.landmarks)):
         raise SystemExit(f"--direction={a.direction}: give two of the annotation's landmarks, A,B "
                          f"({', '.join(ann.landmarks)})")
-    ia, ib = (ann.landmarks.index(n) for n in a.direction.split(",")) if a.direction else (None, None)
+    ia, ib = (ann.landmarks.index(n) for n in pair) if pair else (None, None)
     for ep, rgb, px, visible in first_frames:
         t0 = time.perf_counter()
         pts = np.asarray(corr(rgb), np.float32).reshape(-1, 2)

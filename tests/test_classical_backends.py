@@ -341,7 +341,7 @@ def test_a_distractor_touching_the_object_does_not_drag_its_points():
 @pytest.mark.parametrize("consensus", [True, False])
 def test_the_tracker_follows_a_lifted_object_that_a_distractor_touched(consensus, monkeypatch):
     """On seed 2011 with 2 distractors a blue cube touches the teal one in the image, at the corner
-    `object_top_corner_mm` was found on: that point's window sees blue. Unless the object's model
+    `object_top_corner_pp` was found on: that point's window sees blue. Unless the object's model
     keeps only the colours its points agree on, the blue cube joins its silhouette, and once the
     expert lifts the teal one the track stays with the static blue one (a policy then never sees
     the object rise: the place task's failures with distractors, RESULTS.md fifteenth session)."""
