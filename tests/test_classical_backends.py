@@ -373,3 +373,38 @@ def test_the_tracker_follows_a_lifted_object_that_a_distractor_touched(consensus
         assert np.median(err[risen]) < 3.0, err[risen]
     else:
         assert np.median(err[risen]) > 8.0, err[risen]  # held where the object stood
+
+
+@pytest.mark.parametrize("carry", [True, False])
+def test_a_carried_object_moves_with_the_hand_that_covers_it(carry):
+    """On seed 3002 with 2 distractors the expert carries the cube sideways in front of a distractor
+    with the gripper covering most of it: what is left of the cube's template matches better where
+    the cube was than where it is, and its track stalls there. The tracker sees that the cube has
+    moved with the gripper and, while the gripper is the better seen of the two, moves it with the
+    gripper (RESULTS.md sixteenth session)."""
+    from pathlib import Path
+
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+    from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
+
+    ann = Annotation.load(Path(__file__).parent / "data" / "place_annotation.json")
+    env = XarmPlaceEnv(num_distractors=2, render_depth=False)
+    cols = [list(env.landmark_names).index(n) for n in ann.landmarks]
+    frames, truth = [], []
+    try:
+        run_expert_episode(env, seed=3002, max_steps=230,
+                           on_step=lambda obs, _: (frames.append(obs["pixels"]),
+                                                   truth.append(obs["landmarks_px"].reshape(-1, 2)[cols])))
+    finally:
+        env.close()
+    options = {} if carry else {"tracker": {"carry_ratio": 0.0}}
+    pipe = KeypointPipeline(ann, PipelineSettings(depth="none", options=options))
+    truth = np.array(truth)
+    tracked = np.array([pipe(f, None, None).points_2d[0] for f in frames])
+    err = np.linalg.norm(tracked - truth[:, 0], axis=1)
+    risen = truth[0, 0, 1] - truth[:, 0, 1] > 8  # carried: the top centre 8 px above where it stood
+    assert risen.sum() > 40
+    if carry:
+        assert np.median(err[risen]) < 3.0, err[risen]
+    else:
+        assert np.median(err[risen]) > 8.0, err[risen]  # stalled behind the moving cube

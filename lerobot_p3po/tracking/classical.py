@@ -19,6 +19,8 @@ this tracker follows OBJECTS, not pixels:
   occlude a point whose patch no longer matches (something in front of it) is flagged not visible
           and moves with its object, so it never drifts onto the occluder; an object whose
           template no longer matches at all holds its last placement.
+  carry   an object that has been moving with another (a cube in the hand) and matches worse than
+          it moves with it: the better seen of two things that move as one leads.
   hold    an object with no contrast (points clicked on flat background or table), or whose box
           has left the image, holds its placement, its points flagged not visible; points are
           always reported inside the image (not visible where their object put them outside).
@@ -27,6 +29,7 @@ One frame per call, no look-ahead: the same code runs in the dataset processor a
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import cv2
@@ -156,7 +159,9 @@ class _Object:
         self.centre_px = np.array([x0, y0], np.float32) + self.centre
         self.scale, self.angle = 1.0, 0.0
         self.velocity = np.zeros(2, np.float32)  # the search's expected motion (motion_prior)
+        self.motion = np.zeros(2, np.float32)  # its last frame-to-frame motion (0 while held)
         self.init_score = None
+        self.share = 1.0  # its last match's score, a share of its first
 
     def point(self, j: int) -> np.ndarray:
         return self.centre_px + self.scale * rotation(self.angle) @ (self.points_rel[j] - self.centre)
@@ -205,6 +210,18 @@ class ClassicalTrackerOptions:
     """Template samples per object (sparse sampling of its silhouette keeps a frame under ~4 ms)."""
     robust_sigma: float | None = 5.0
     """Welsch scale (Lab units) of the robust term (share of the template still seen); None: NCC only."""
+    carry_ratio: float = 0.35
+    """An object whose recent motion differs from another's by less than this share of its own is
+    carried by it (a cube in the hand): while it matches worse than its carrier (`carry_weak`) it
+    moves by the carrier's last motion, where its own match would stall on what the hand leaves of
+    it (the place task's carried cube passing a distractor, RESULTS.md sixteenth session). 0: off."""
+    carry_min_px: float = 0.3
+    """Recent motion (px a frame) below which an object is not carried (still things move together)."""
+    carry_frames: int = 8
+    """Frames over which motions are compared (single frames differ by tracking noise)."""
+    carry_weak: float = 0.05
+    """A carried object whose match (a share of its first score) is this much weaker than its
+    carrier's moves with the carrier: the better seen of two things that move as one leads."""
 
 
 class ClassicalTracker:
@@ -215,6 +232,9 @@ class ClassicalTracker:
         if not 0.0 <= self.options.motion_prior <= 1.0:
             raise P3POError(f"tracker option motion_prior={self.options.motion_prior} must lie in [0, 1] "
                             "(the share of the last motion the search expects again)")
+        if self.options.carry_ratio < 0 or self.options.carry_frames < 1:
+            raise P3POError(f"tracker options carry_ratio={self.options.carry_ratio} must be >= 0 (0: off) and "
+                            f"carry_frames={self.options.carry_frames} >= 1")
         self.groups = group_points(
             annotation.points_array, tuple(annotation.image_size), getattr(annotation, "object_ids", None)
         )
@@ -234,6 +254,11 @@ class ClassicalTracker:
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
         self.lost = np.zeros(len(self._objects), bool)
+        # Who moves with whom (carry_ratio): the objects' last frame-to-frame motions.
+        self._recent = deque(maxlen=max(1, opt.carry_frames))
+        self._carrier: list[int | None] = [None] * len(self._objects)
+        self._carry_left = [0] * len(self._objects)
+        self._waited = np.zeros((len(self._objects),) * 2, bool)  # [g, j]: g stood still while j moved
         for o in self._objects:
             self.visible[o.index] = not o.flat
         self._frame = 0
@@ -249,6 +274,9 @@ class ClassicalTracker:
         opt = self.options
         o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples, opt.aperture)
         self._objects[group] = o
+        for m in self._recent:  # its motion starts afresh here
+            m[group] = 0.0
+        self._carrier[group], self._carry_left[group] = None, 0
         self.visible[idx] = not o.flat
         self.lost[group] = False
 
@@ -267,18 +295,49 @@ class ClassicalTracker:
         lab = to_lab(image[y0:y1, x0:x1])
         return channels(lab, o.hue_ab, o.chroma), np.array([x0, y0], np.float32)
 
+    def _carriers(self) -> list[int | None]:
+        """Per object, the object that carries it, or None: a group of 2+ points that moved while it
+        stood still (a hand comes to a cube; a hand's two fingers move together from the start, and
+        a one-point group's motion is also its finger's closing), and over the last
+        `carry_frames` frames it moved (`carry_min_px` a frame) and its motion differs from the
+        other's by less than `carry_ratio` of its own. Carried stays on for `carry_frames` after
+        that fails: a track that stalls behind the hand no longer moves with it, and that is when it
+        must follow the hand."""
+        opt = self.options
+        motion = np.sum(self._recent, axis=0) if self._recent else np.zeros((len(self._objects), 2), np.float32)
+        moving = np.linalg.norm(motion, axis=1) >= opt.carry_min_px * opt.carry_frames
+        if len(self._recent) == opt.carry_frames:  # a whole window: who stood still while whom moved
+            self._waited |= ~moving[:, None] & moving[None, :]
+        for g in range(len(self._objects)):
+            apart = np.linalg.norm(motion - motion[g], axis=1)
+            apart[g] = np.inf
+            apart[~self._waited[g]] = np.inf  # only what came to it can carry it (not a hand's other finger)
+            apart[[c is not None for c in self._carrier]] = np.inf  # nor what is carried itself (no chains)
+            apart[[len(o.index) < 2 for o in self._objects]] = np.inf
+            j = int(np.argmin(apart))
+            own = float(np.linalg.norm(motion[g]))
+            if opt.carry_ratio > 0 and moving[g] and apart[j] < opt.carry_ratio * own:
+                self._carrier[g], self._carry_left[g] = j, opt.carry_frames
+            elif self._carry_left[g] > 0:
+                self._carry_left[g] -= 1
+            else:
+                self._carrier[g] = None
+        return list(self._carrier)
+
     def track(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not self._objects:
             raise P3POError("ClassicalTracker.track called before init")
         opt = self.options
         sig = opt.robust_sigma
         self._frame += 1
+        carrier = self._carriers()
         for g, o in enumerate(self._objects):
+            start = o.centre_px.copy()
             crop = None if o.flat else self._channels(image, o)
             self.lost[g] = crop is None and not o.flat
             if crop is None:  # nothing to search: hold the placement, flag the points
                 self.visible[o.index] = False
-                o.velocity[:] = 0.0
+                o.velocity[:] = o.motion[:] = 0.0
                 continue
             ch, off = crop
             origin = o.centre_px + o.velocity - off
@@ -304,9 +363,19 @@ class ClassicalTracker:
                 # The object is gone (fully occluded or out of view): hold it, flag its points.
                 self.visible[o.index] = False
                 self.lost[g] = True
-                o.velocity[:] = 0.0
+                o.velocity[:] = o.motion[:] = 0.0
                 continue
-            o.velocity = opt.motion_prior * (org + off - o.centre_px)
+            o.share = sc / o.init_score
+            lead = None if carrier[g] is None else self._objects[carrier[g]]
+            if lead is not None and o.share < lead.share - opt.carry_weak:
+                # Covered by its carrier (the hand), what is left of it to match also fits where it
+                # was: where its match lags the carrier's last motion by half or more (0.5 px at
+                # least: tracking noise), it moves with the carrier (as a covered point with its object).
+                lag = float(np.linalg.norm(org + off - start - lead.motion))
+                if lag > max(0.5, 0.5 * float(np.linalg.norm(lead.motion))):
+                    org = o.centre_px + lead.motion - off
+            o.motion = org + off - start
+            o.velocity = opt.motion_prior * o.motion
             o.centre_px, o.scale, o.angle = org + off, s, a
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
@@ -319,6 +388,7 @@ class ClassicalTracker:
                 self.points[o.index[j]] = q + off
                 self.patch_score[o.index[j]] = psc
                 self.visible[o.index[j]] = psc >= opt.visible_score * norm
+        self._recent.append(np.array([o.motion for o in self._objects], np.float32))
         # An object may move partly out of view: its points outside the image are not visible and
         # are reported on the image border (the tracking state keeps where they really are).
         h, w = image.shape[:2]
