@@ -63,7 +63,8 @@ def main() -> None:
 
     stage("record demonstrations", src, [
         cli, "record", "--env.type=xarm", "--dataset.repo_id=local/xarm_lift", f"--dataset.root={src}",
-        f"--num_episodes={a.num_episodes}", "--seed=0"])
+        # Two processes: one keeps the other core busy encoding already, so -15%, not -50% (RESULTS.md).
+        f"--num_episodes={a.num_episodes}", "--seed=0", "--num_workers=2"])
     stage("annotate one frame", ann, [
         cli, "annotate", "--dataset.repo_id=local/xarm_lift", f"--dataset.root={src}", "--episode=0",
         "--frame=0", f"--from_landmarks={a.points}", f"--output={ann}"])
@@ -94,7 +95,9 @@ def main() -> None:
         "--log_freq=200", f"--output_dir={train}"])
     stage("evaluate online (lerobot-eval)", ev / "eval_info.json", [
         str(BIN / "lerobot-eval"), f"--policy.path={train}/checkpoints/last/pretrained_model",
-        "--env.type=xarm", f"--eval.n_episodes={a.eval_episodes}", "--eval.batch_size=1",
+        # Two envs at once (LeRobot's async vector env): rendering is most of a step, and the second
+        # core would idle. Not bit-identical to one at a time (float sums; RESULTS.md, session 15).
+        "--env.type=xarm", f"--eval.n_episodes={a.eval_episodes}", "--eval.batch_size=2",
         "--policy.device=cpu", "--seed=1000", f"--output_dir={ev}"])
     info = json.loads((ev / "eval_info.json").read_text())["overall"]
     n = int(info["n_episodes"])
