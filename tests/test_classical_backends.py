@@ -338,6 +338,32 @@ def test_a_distractor_touching_the_object_does_not_drag_its_points():
     assert new[0] < 1.0 and new.max() < 1.5, err
 
 
+def _place_top_centre_error_while_lifted(seed: int, options: dict | None = None) -> np.ndarray:
+    """The place expert's episode `seed` with 2 distractors (the benchmark's annotation) through the
+    2D pipeline: the top centre's error on the frames where it has risen 8+ px above where it stood."""
+    from pathlib import Path
+
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+    from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
+
+    ann = Annotation.load(Path(__file__).parent / "data" / "place_annotation.json")
+    env = XarmPlaceEnv(num_distractors=2, render_depth=False)
+    cols = [list(env.landmark_names).index(n) for n in ann.landmarks]
+    frames, truth = [], []
+    try:
+        run_expert_episode(env, seed=seed, max_steps=230,
+                           on_step=lambda obs, _: (frames.append(obs["pixels"]),
+                                                   truth.append(obs["landmarks_px"].reshape(-1, 2)[cols])))
+    finally:
+        env.close()
+    pipe = KeypointPipeline(ann, PipelineSettings(depth="none", options=options or {}))
+    truth = np.array(truth)
+    tracked = np.array([pipe(f, None, None).points_2d[0] for f in frames])
+    risen = truth[0, 0, 1] - truth[:, 0, 1] > 8
+    assert risen.sum() > 20
+    return np.linalg.norm(tracked - truth[:, 0], axis=1)[risen]
+
+
 @pytest.mark.parametrize("consensus", [True, False])
 def test_the_tracker_follows_a_lifted_object_that_a_distractor_touched(consensus, monkeypatch):
     """On seed 2011 with 2 distractors a blue cube touches the teal one in the image, at the corner
@@ -345,34 +371,15 @@ def test_the_tracker_follows_a_lifted_object_that_a_distractor_touched(consensus
     keeps only the colours its points agree on, the blue cube joins its silhouette, and once the
     expert lifts the teal one the track stays with the static blue one (a policy then never sees
     the object rise: the place task's failures with distractors, RESULTS.md fifteenth session)."""
-    from pathlib import Path
-
     import lerobot_p3po.imaging as imaging
-    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
-    from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
 
     if not consensus:
         monkeypatch.setattr(imaging, "SEED_AB_CONSENSUS", np.inf)
-    ann = Annotation.load(Path(__file__).parent / "data" / "place_annotation.json")
-    env = XarmPlaceEnv(num_distractors=2, render_depth=False)
-    cols = [list(env.landmark_names).index(n) for n in ann.landmarks]
-    frames, truth = [], []
-    try:
-        run_expert_episode(env, seed=2011, max_steps=230,
-                           on_step=lambda obs, _: (frames.append(obs["pixels"]),
-                                                   truth.append(obs["landmarks_px"].reshape(-1, 2)[cols])))
-    finally:
-        env.close()
-    pipe = KeypointPipeline(ann, PipelineSettings(depth="none"))
-    truth = np.array(truth)
-    tracked = np.array([pipe(f, None, None).points_2d[0] for f in frames])
-    err = np.linalg.norm(tracked - truth[:, 0], axis=1)
-    risen = truth[0, 0, 1] - truth[:, 0, 1] > 8  # the top centre 8 px above where it stood
-    assert risen.sum() > 20
+    err = _place_top_centre_error_while_lifted(2011)
     if consensus:
-        assert np.median(err[risen]) < 3.0, err[risen]
+        assert np.median(err) < 3.0, err
     else:
-        assert np.median(err[risen]) > 8.0, err[risen]  # held where the object stood
+        assert np.median(err) > 8.0, err  # held where the object stood
 
 
 @pytest.mark.parametrize("carry", [True, False])
@@ -382,29 +389,9 @@ def test_a_carried_object_moves_with_the_hand_that_covers_it(carry):
     the cube was than where it is, and its track stalls there. The tracker sees that the cube has
     moved with the gripper and, while the gripper is the better seen of the two, moves it with the
     gripper (RESULTS.md sixteenth session)."""
-    from pathlib import Path
-
-    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
-    from lerobot_p3po.sims.xarm.place import XarmPlaceEnv
-
-    ann = Annotation.load(Path(__file__).parent / "data" / "place_annotation.json")
-    env = XarmPlaceEnv(num_distractors=2, render_depth=False)
-    cols = [list(env.landmark_names).index(n) for n in ann.landmarks]
-    frames, truth = [], []
-    try:
-        run_expert_episode(env, seed=3002, max_steps=230,
-                           on_step=lambda obs, _: (frames.append(obs["pixels"]),
-                                                   truth.append(obs["landmarks_px"].reshape(-1, 2)[cols])))
-    finally:
-        env.close()
-    options = {} if carry else {"tracker": {"carry_ratio": 0.0}}
-    pipe = KeypointPipeline(ann, PipelineSettings(depth="none", options=options))
-    truth = np.array(truth)
-    tracked = np.array([pipe(f, None, None).points_2d[0] for f in frames])
-    err = np.linalg.norm(tracked - truth[:, 0], axis=1)
-    risen = truth[0, 0, 1] - truth[:, 0, 1] > 8  # carried: the top centre 8 px above where it stood
-    assert risen.sum() > 40
+    err = _place_top_centre_error_while_lifted(3002, None if carry else {"tracker": {"carry_ratio": 0.0}})
+    assert len(err) > 40  # carried a while
     if carry:
-        assert np.median(err[risen]) < 3.0, err[risen]
+        assert np.median(err) < 3.0, err
     else:
-        assert np.median(err[risen]) > 8.0, err[risen]  # stalled behind the moving cube
+        assert np.median(err) > 8.0, err  # stalled behind the moving cube
