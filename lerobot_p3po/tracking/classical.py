@@ -19,8 +19,8 @@ this tracker follows OBJECTS, not pixels:
   occlude a point whose patch no longer matches (something in front of it) is flagged not visible
           and moves with its object, so it never drifts onto the occluder; an object whose
           template no longer matches at all holds its last placement.
-  carry   an object that has been moving with another (a cube in the hand) and matches worse than
-          it moves with it: the better seen of two things that move as one leads.
+  carry   an object that has been moving with another (a cube in the hand), matches worse than it
+          and lags its motion, moves with it: the better seen of two things that move as one leads.
   hold    an object with no contrast (points clicked on flat background or table), or whose box
           has left the image, holds its placement, its points flagged not visible; points are
           always reported inside the image (not visible where their object put them outside).
