@@ -158,7 +158,6 @@ class _Object:
         # Placement: the template's centre lands at `centre_px`, scaled by `scale`, turned by `angle`.
         self.centre_px = np.array([x0, y0], np.float32) + self.centre
         self.scale, self.angle = 1.0, 0.0
-        self.velocity = np.zeros(2, np.float32)  # the search's expected motion (motion_prior)
         self.motion = np.zeros(2, np.float32)  # its last frame-to-frame motion (0 while held)
         self.init_score = None
         self.share = 1.0  # its last match's score, a share of its first
@@ -280,14 +279,15 @@ class ClassicalTracker:
         self.visible[idx] = not o.flat
         self.lost[group] = False
 
-    def _channels(self, image, o: _Object):
-        """Matching channels on a crop around the object's reachable placements; None once the
-        object's box has left the image (the crop would hold nothing of it, or be empty)."""
+    def _channels(self, image, o: _Object, expected: np.ndarray):
+        """Matching channels on a crop around the object's reachable placements from `expected`
+        (its centre's predicted placement); None once the object's box has left the image (the crop
+        would hold nothing of it, or be empty)."""
         h, w = image.shape[:2]
         opt = self.options
         m = 2 * opt.search_px + opt.refine_px + opt.point_radius + 3
         r = 0.5 * o.scale * float(np.hypot(*o.size))  # the box's reach at any angle
-        cx, cy = o.centre_px + o.velocity
+        cx, cy = expected
         if cx + r <= 0 or cy + r <= 0 or cx - r >= w or cy - r >= h:
             return None
         x0, y0 = max(int(cx - r) - m, 0), max(int(cy - r) - m, 0)
@@ -304,7 +304,10 @@ class ClassicalTracker:
         that fails: a track that stalls behind the hand no longer moves with it, and that is when it
         must follow the hand."""
         opt = self.options
+        if opt.carry_ratio == 0:
+            return list(self._carrier)  # off: every entry stays None
         motion = np.sum(self._recent, axis=0) if self._recent else np.zeros((len(self._objects), 2), np.float32)
+        one_point = np.array([len(o.index) < 2 for o in self._objects])
         moving = np.linalg.norm(motion, axis=1) >= opt.carry_min_px * opt.carry_frames
         if len(self._recent) == opt.carry_frames:  # a whole window: who stood still while whom moved
             self._waited |= ~moving[:, None] & moving[None, :]
@@ -313,10 +316,10 @@ class ClassicalTracker:
             apart[g] = np.inf
             apart[~self._waited[g]] = np.inf  # only what came to it can carry it (not a hand's other finger)
             apart[[c is not None for c in self._carrier]] = np.inf  # nor what is carried itself (no chains)
-            apart[[len(o.index) < 2 for o in self._objects]] = np.inf
+            apart[one_point] = np.inf
             j = int(np.argmin(apart))
             own = float(np.linalg.norm(motion[g]))
-            if opt.carry_ratio > 0 and moving[g] and apart[j] < opt.carry_ratio * own:
+            if moving[g] and apart[j] < opt.carry_ratio * own:
                 self._carrier[g], self._carry_left[g] = j, opt.carry_frames
             elif self._carry_left[g] > 0:
                 self._carry_left[g] -= 1
@@ -333,14 +336,15 @@ class ClassicalTracker:
         carrier = self._carriers()
         for g, o in enumerate(self._objects):
             start = o.centre_px.copy()
-            crop = None if o.flat else self._channels(image, o)
+            expected = start + opt.motion_prior * o.motion  # where the search starts (motion_prior)
+            crop = None if o.flat else self._channels(image, o, expected)
             self.lost[g] = crop is None and not o.flat
             if crop is None:  # nothing to search: hold the placement, flag the points
                 self.visible[o.index] = False
-                o.velocity[:] = o.motion[:] = 0.0
+                o.motion[:] = 0.0
                 continue
             ch, off = crop
-            origin = o.centre_px + o.velocity - off
+            origin = expected - off
             best = (origin, -np.inf, o.scale, o.angle)
             # The current scale and angle first: another must beat them clearly (no drift under
             # occlusion). Size changes slowly (a look every few frames); a wrist turns fast.
@@ -363,7 +367,7 @@ class ClassicalTracker:
                 # The object is gone (fully occluded or out of view): hold it, flag its points.
                 self.visible[o.index] = False
                 self.lost[g] = True
-                o.velocity[:] = o.motion[:] = 0.0
+                o.motion[:] = 0.0
                 continue
             o.share = sc / o.init_score
             lead = None if carrier[g] is None else self._objects[carrier[g]]
@@ -375,7 +379,6 @@ class ClassicalTracker:
                 if lag > max(0.5, 0.5 * float(np.linalg.norm(lead.motion))):
                     org = o.centre_px + lead.motion - off
             o.motion = org + off - start
-            o.velocity = opt.motion_prior * o.motion
             o.centre_px, o.scale, o.angle = org + off, s, a
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
