@@ -17,3 +17,26 @@ flags() {
       --policy.use_amp=true --batch_size=32 ;;
   esac
 }
+
+# train_baseline METHOD DIR LOG STEPS SAVE_FREQ REPO_ID ROOT [lerobot-train flags...]: trains the image
+# baseline METHOD on the dataset at ROOT into DIR up to STEPS (a checkpoint every SAVE_FREQ), resuming
+# from DIR's last checkpoint when a run was interrupted; nothing when DIR already holds STEPS.
+train_baseline() {
+  local m=$1 d=$2 log=$3 steps=$4 save=$5 repo=$6 root=$7 last
+  shift 7
+  last=$(.venv/bin/python -c 'import json, sys; print(json.load(open(sys.argv[1]))["step"])' \
+    "$d/checkpoints/last/training_state/training_step.json" 2>/dev/null || echo 0)
+  [ "$last" -ge "$steps" ] && return
+  if [ -d "$d/checkpoints/last" ]; then
+    echo "[baseline] $m: resuming $d at step $last of $steps"
+    .venv/bin/lerobot-train --config_path="$d/checkpoints/last/pretrained_model/train_config.json" --resume=true \
+      --steps="$steps" >> "$log" 2>&1
+  else
+    rm -rf "$d"
+    echo "[baseline] $m: training $d ($steps steps)"
+    # shellcheck disable=SC2046
+    .venv/bin/lerobot-train $(flags "$m") --dataset.repo_id="$repo" --dataset.root="$root" --policy.device=cpu \
+      --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --steps="$steps" --save_freq="$save" \
+      --log_freq=250 --output_dir="$d" "$@" > "$log" 2>&1
+  fi
+}

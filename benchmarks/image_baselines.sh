@@ -56,22 +56,8 @@ for m in $METHODS; do
   d="$OUT/train_$m"
   STEPS_M=$(steps "$m")
   if has train; then
-    last=$(cat "$d/checkpoints/last/training_state/training_step.json" 2>/dev/null | $PY -c \
-      'import json,sys; print(json.load(sys.stdin)["step"])' 2>/dev/null || echo 0)
-    if [ "$last" -lt "$STEPS_M" ]; then
-      if [ -d "$d/checkpoints/last" ]; then
-        echo "[baselines] $m: resuming at step $last of $STEPS_M"
-        $BIN/lerobot-train --config_path="$d/$CK/train_config.json" --resume=true --steps="$STEPS_M" \
-          >> "$OUT/train_$m.log" 2>&1
-      else
-        rm -rf "$d"
-        echo "[baselines] $m: training $STEPS_M steps"
-        # shellcheck disable=SC2046
-        $BIN/lerobot-train $(flags "$m") --dataset.repo_id="local/$(data_of "$m")" --dataset.root="$DATA/$(data_of "$m")" \
-          --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --seed="$SEED" \
-          --steps="$STEPS_M" --save_freq="$(save "$m")" --log_freq=250 --output_dir="$d" > "$OUT/train_$m.log" 2>&1
-      fi
-    fi
+    train_baseline "$m" "$d" "$OUT/train_$m.log" "$STEPS_M" "$(save "$m")" "local/$(data_of "$m")" \
+      "$DATA/$(data_of "$m")" --seed="$SEED"
   fi
   if has curve; then  # every kept checkpoint, on the same seeds
     for ck in "$d"/checkpoints/[0-9]*; do

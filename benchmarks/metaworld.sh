@@ -67,8 +67,14 @@ done
 
 # Trainings (the policy's defaults; 5000 steps of batch 64 as on the xArm lift) and lerobot-eval
 # cells on 30 unseen seeds. Most important first: P3-PO 3D, then 2D on the stock env, the oracle;
-# p3po_2d_state (2D + --policy.use_state=true) runs when METHODS names it.
+# p3po_2d_state (2D + --policy.use_state=true) and act (the image baseline) run when METHODS names them.
 P3PO_STEPS=${P3PO_STEPS:-5000}
+# ACT as on the xArm (benchmarks/baseline_flags.sh): 96 px RGB + state from the depth variant's camera
+# (the same expert episodes, recorded again without depth), ACT_STEPS steps, a checkpoint every ACT_SAVE.
+ACT_STEPS=${ACT_STEPS:-12000}
+ACT_SAVE=${ACT_SAVE:-4000}
+MW96=(--env.type=metaworld_rgbd --env.observation_height=96 --env.observation_width=96 --env.render_depth=false)
+source benchmarks/baseline_flags.sh
 N_EVAL=${N_EVAL:-30}
 CK=checkpoints/last/pretrained_model
 METHODS=${METHODS:-p3po_3d p3po_2d oracle}
@@ -110,6 +116,16 @@ for task in $TASKS; do
             --dataset.root="$d/rgbd_oracle"
         fi
         has eval && evaluate "$d" "$task" oracle --env.type=metaworld_rgbd ;;
+      act)
+        if has train; then
+          [ -d "$d/demos_96" ] || { echo "[mw] $task: recording $N_DEMOS demonstrations at 96 px"; $BIN/lerobot-p3po record \
+            "${MW96[@]}" --env.task="metaworld-$task" --dataset.repo_id="local/mw_${task}_96" --dataset.root="$d/demos_96" \
+            --num_episodes="$N_DEMOS" --seed=0 > "$d/record_96.log" 2>&1; }
+          [ -d "$d/demos_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$d/demos_96" "$d/demos_96_rgb"
+          train_baseline act "$d/train_act" "$d/train_act.log" "$ACT_STEPS" "$ACT_SAVE" "local/mw_${task}_96_rgb" \
+            "$d/demos_96_rgb"
+        fi
+        has eval && evaluate "$d" "$task" act "${MW96[@]}" ;;
     esac
   done
 done

@@ -74,20 +74,8 @@ for task in $TASKS; do
         --env.type=xarm "${flags[@]}" "${ENV96[@]}" --dataset.repo_id="local/axes_${task}_96" --dataset.root="$d/demos_96" \
         --num_episodes="$N_DEMOS" --seed=0 > "$d/record_96.log" 2>&1; }
       [ -d "$d/demos_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$d/demos_96" "$d/demos_96_rgb"
-      last=$(cat "$d/train_act/checkpoints/last/training_state/training_step.json" 2>/dev/null | $PY -c \
-        'import json,sys; print(json.load(sys.stdin)["step"])' 2>/dev/null || echo 0)
-      if [ "$last" -lt "$ACT_STEPS" ] && [ -d "$d/train_act/checkpoints/last" ]; then
-        echo "[axes] $task: resuming act at step $last of $ACT_STEPS"
-        $BIN/lerobot-train --config_path="$d/train_act/$CK/train_config.json" --resume=true --steps="$ACT_STEPS" \
-          >> "$d/train_act.log" 2>&1
-      elif [ "$last" -lt "$ACT_STEPS" ]; then
-        rm -rf "$d/train_act"
-        echo "[axes] $task: training act ($ACT_STEPS steps)"
-        # shellcheck disable=SC2046
-        $BIN/lerobot-train $(flags act) --dataset.repo_id="local/axes_${task}_96_rgb" --dataset.root="$d/demos_96_rgb" \
-          --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --steps="$ACT_STEPS" \
-          --save_freq="$ACT_SAVE" --log_freq=250 --output_dir="$d/train_act" > "$d/train_act.log" 2>&1
-      fi
+      train_baseline act "$d/train_act" "$d/train_act.log" "$ACT_STEPS" "$ACT_SAVE" "local/axes_${task}_96_rgb" \
+        "$d/demos_96_rgb"
       env_extra=("${ENV96[@]}")
     elif [ ! -d "$d/train_$m/$CK" ]; then
       rm -rf "$d/train_$m"

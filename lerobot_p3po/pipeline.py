@@ -33,6 +33,7 @@ class KeypointFrame:
     visible: np.ndarray  # (K,) bool
 
 
+TOP_FACE_SHIFT = 0.03  # of the image diagonal: ~10 px at 224 px, a third of a 7 cm cube's side
 SETTLE_JUMP = 0.02  # 14 px at 480 px: MetaWorld's stale bodies jump 40-100 px; tracking noise is 1-3 px
 
 
@@ -63,6 +64,11 @@ class PipelineSettings:
     # markers): they are drawn where the previous episode had them and jump on the next frame, often
     # not far enough for the tracker to lose them. One more correspondence an episode.
     settle_frames: int = 1
+    # Top faces: with depth, the points the annotation has on an object's top face (measured from the
+    # annotated frame's depth, top_face.py) are put at the same places on the top face each episode's
+    # first frame shows, turned as the correspondence found the object (within TOP_FACE_SHIFT of its
+    # guess); elsewhere the correspondence's points stand.
+    top_faces: bool = True
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
     options: dict = field(default_factory=dict)
 
@@ -105,6 +111,10 @@ class KeypointPipeline:
         self._redetect = (s.redetect_every > 0 and hasattr(self.tracker, "relocate")
                           and hasattr(self.correspondence, "last_scores"))
         self._frame = 0  # frames since reset()
+        faces = annotation.top_face if s.top_faces and s.depth != "none" else None
+        # (tracker group indices, their places on the face) of every group lying on one top face
+        self._faces = [(idx, np.asarray([faces[i] for i in idx], np.float64)) for idx in self.tracker.groups
+                       if faces is not None and len(idx) > 1 and all(faces[i] is not None for i in idx)]
 
     @property
     def num_points(self) -> int:
@@ -159,6 +169,16 @@ class KeypointPipeline:
         for g in due:
             self._restart(rgb, g, found, scores, pts, vis)
 
+    def _place_on_faces(self, pts: np.ndarray, depth: np.ndarray, k: np.ndarray) -> None:
+        """Moves each top-face group's points onto the top face measured at them (see PipelineSettings)."""
+        from lerobot_p3po.top_face import place_group
+
+        shift = TOP_FACE_SHIFT * float(np.hypot(*depth.shape[:2]))
+        for idx, coords in self._faces:
+            placed = place_group(depth, k, coords, pts[idx], shift)
+            if placed is not None:
+                pts[idx] = placed
+
     def __call__(
         self,
         rgb: np.ndarray,
@@ -168,9 +188,14 @@ class KeypointPipeline:
     ) -> KeypointFrame:
         """One frame: correspondence (the episode's first) or tracking, then lifting with `depth`
         (z-depth in metres; the camera's, for --depth=dataset) unless --depth=none (z = 0)."""
+        s = self.settings
+        if self.depth_model is not None:
+            depth = self.depth_model(rgb)
         if self._frame == 0:
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
+            if self._faces and depth is not None and intrinsics is not None:
+                self._place_on_faces(pts, depth, np.asarray(intrinsics, np.float64).reshape(3, 3))
             vis = np.asarray(self.tracker.init(rgb, pts), dtype=bool).reshape(-1)
             if self._redetect:
                 self._first_scores = list(self.correspondence.last_scores)
@@ -184,13 +209,10 @@ class KeypointPipeline:
                     self._settle(rgb, pts, vis)
                 self._redetect_lost(rgb, pts, vis)
         self._frame += 1
-        s = self.settings
         if s.depth == "none":  # 2D keypoints: (u, v, 0)
             return KeypointFrame(pts, np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1), vis)
         if s.depth == "dataset" and depth is None:
             raise P3POError("--depth=dataset but there is no depth image: use --depth=depth_anything or none")
-        if self.depth_model is not None:
-            depth = self.depth_model(rgb)
         if s.frame == "world" and world_from_camera is None:
             raise P3POError("frame=world needs camera extrinsics: record them or use frame=camera")
         p3, vis = self.lifter(rgb, pts, vis, depth, intrinsics, world_from_camera if s.frame == "world" else None)

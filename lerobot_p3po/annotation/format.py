@@ -54,6 +54,10 @@ class Annotation:
     # together, points on different objects apart; None: grouped by pixel proximity (imaging.group_points)
     object_ids: list[int] | None = None
     landmarks: list[str] | None = None  # sim only: the ground-truth landmark each point came from
+    # optional, measured from the annotated frame's depth (top_face.py): each point's place [s, t] on its
+    # object's top face (a rectangle, each axis scaled to [-1, 1], the long side first) and that face's
+    # aspect (short side / long side), or None for a point on no rectangular top face
+    top_face: list[list[float] | None] | None = None
     created: str = field(default_factory=lambda: _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
     version: int = ANNOTATION_VERSION
     image_file: str = ""  # PNG beside the JSON
@@ -113,6 +117,7 @@ class Annotation:
             self, points=[self.points[i] for i in idx], labels=[self.labels[i] for i in idx], camera=camera,
             image_size=self.size_of(camera), image=self.image_of(camera), object_ids=ids,
             landmarks=[self.landmarks[i] for i in idx] if self.landmarks else None,
+            top_face=[self.top_face[i] for i in idx] if self.top_face else None,
             image_file=self.image_file if camera == self.camera else self.image_files.get(camera, ""),
             cameras=None, image_sizes={}, image_files={}, images={},
         )
@@ -172,6 +177,12 @@ class Annotation:
                 raise AnnotationError(
                     f"{self.num_points} points but {len(ids)} object_ids: give one object id per point"
                 )
+        faces = self.top_face
+        if faces is not None and (not isinstance(faces, list) or len(faces) != self.num_points or not all(
+                f is None or (isinstance(f, list) and len(f) == 3 and all(isinstance(v, int | float) for v in f))
+                for f in faces)):
+            raise AnnotationError(f"top_face must hold one [s, t, aspect] or null per point, got {faces!r}: "
+                                  "re-save the annotation with `lerobot-p3po annotate`")
         cams = np.asarray(self.point_cameras)
         hw = np.asarray([self.size_of(c) for c in cams], np.float32).reshape(-1, 2)
         outside = (pts[:, 0] < 0) | (pts[:, 0] > hw[:, 1] - 1) | (pts[:, 1] < 0) | (pts[:, 1] > hw[:, 0] - 1)
@@ -211,6 +222,8 @@ class Annotation:
         if self.cameras is None:  # one camera: the version-1 file, readable by older releases
             for key in ("cameras", "image_sizes", "image_files"):
                 d.pop(key)
+        if self.top_face is None:  # the file older releases read
+            d.pop("top_face")
         d["version"] = 1 if self.cameras is None else ANNOTATION_VERSION
         if with_image and self.image is not None:
             d["image_png_base64"] = _png_base64(self.image)

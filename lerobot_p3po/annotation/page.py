@@ -99,6 +99,8 @@ class Frame:
     row: dict  # the frame's non-visual columns (numpy), e.g. observation.landmarks_px
     features: dict  # the dataset's feature descriptions
     colour_cameras: list[str] = field(default_factory=list)  # the dataset's colour camera keys
+    depth: np.ndarray | None = None  # (H, W) metres, where the dataset has this camera's depth and intrinsics
+    intrinsics: np.ndarray | None = None  # (3, 3)
 
 
 def dataset_meta(repo_id: str, root: str | None):
@@ -154,7 +156,24 @@ def read_frame(repo_id: str, root: str | None, episode: int, frame: int, camera:
     from lerobot_p3po.dataset.frames import episode_frames
 
     image = episode_frames(ds, episode, camera, frames=[frame])[0][0]  # this camera, this frame only
-    return Frame(image, repo_id, episode, frame, camera, row, dict(meta.features), colour_cams)
+    depth, k = _depth_of(ds, episode, frame, camera)
+    return Frame(image, repo_id, episode, frame, camera, row, dict(meta.features), colour_cams, depth, k)
+
+
+def _depth_of(ds, episode: int, frame: int, camera: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The frame's depth (metres) and the camera's intrinsics, or (None, None) where the dataset lacks
+    either: the annotation's top faces are measured from them (top_face.py)."""
+    from lerobot_p3po.calibration import resolve_intrinsics
+    from lerobot_p3po.dataset.frames import episode_frames, find_depth_key
+
+    try:
+        key = find_depth_key(ds.meta.features, camera)
+        k = resolve_intrinsics(ds.meta.features, camera, None)[0].get(camera)
+    except P3POError:
+        return None, None
+    if k is None:
+        return None, None
+    return episode_frames(ds, episode, camera, key, frames=[frame])[1][0], k
 
 
 def read_frames(repo_id: str, root: str | None, episode: int, frame: int, cameras: list[str]) -> dict[str, Frame]:
@@ -305,7 +324,7 @@ def build_annotation(frame: Frame | dict[str, Frame], points: list[list[float]],
     used = list(dict.fromkeys(cameras or [first.camera]))
     others = {c: frames[c] for c in used if c != first.camera}
     h, w = first.image.shape[:2]
-    return Annotation(
+    ann = Annotation(
         points=[[float(x), float(y)] for x, y in points],
         labels=[str(s) for s in labels],
         image_size=[int(h), int(w)],
@@ -320,6 +339,25 @@ def build_annotation(frame: Frame | dict[str, Frame], points: list[list[float]],
         image_sizes={c: [int(v) for v in f.image.shape[:2]] for c, f in others.items()},
         images={c: f.image for c, f in others.items()},
     )
+    ann.top_face = _top_faces(ann, frames)
+    return ann
+
+
+def _top_faces(ann: Annotation, frames: dict[str, Frame]) -> list | None:
+    """Each point's place on its object's top face, from its camera's depth (None without depth)."""
+    from lerobot_p3po.imaging import group_points
+    from lerobot_p3po.top_face import face_coords
+
+    out: list = [None] * ann.num_points
+    for camera in ann.camera_names:
+        f, sub = frames[camera], ann.for_camera(camera)
+        if f.depth is None:
+            continue
+        pts = sub.points_array
+        for i, c in zip(ann.indices_of(camera), face_coords(f.depth, f.intrinsics, pts, group_points(
+                pts, tuple(sub.image_size), sub.object_ids)), strict=True):
+            out[i] = c
+    return out if any(c is not None for c in out) else None
 
 
 def output_path(text: str) -> Path:

@@ -1,0 +1,193 @@
+"""The top face of an object resting on a surface, measured from metric depth (issue 13).
+
+Template matching places an object by translation and scale, so on a turned object, or on one of
+other proportions, the annotated corners land where the reference's were: under an oblique camera a
+turn about the vertical is a few pixels of height between two corners, and the points' direction was
+off by more than 15 degrees on a third of the xArm lift's first frames. Depth measures the turn
+instead: the support plane around the object (RANSAC), the flat region at the object's top height,
+and the smallest rectangle around that region in the plane (its turn to a fraction of a degree on
+the sim's first frames).
+
+An annotated point on a top face is kept as its place in that rectangle (each axis scaled to
+[-1, 1]: a corner is (+-1, +-1) on any rectangle); on a new frame the object's rectangle is measured
+again and the point put at the same place in it. Of the rectangle's four quarter turns, the one that
+puts the points nearest the correspondence's guess names the corners, so a cube's corners stay its
+corners whichever way it is turned, and a box's corners go to a cube's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from lerobot_p3po import geometry
+
+WINDOW = 0.15  # the support plane is fitted in a square of this half size (share of the image diagonal)
+PLANE_TOLERANCE_M = 0.004  # a pixel lies on the support plane within this
+MIN_HEIGHT_M = 0.01  # a top face stands at least this far above its support
+FLAT_M = 0.006  # a top face's pixels lie within this of the height at its seed pixel
+MIN_PIXELS = 8
+EDGE = 1.3  # an annotated point lies on the face when its place is within this in both axes
+RECTANGLE = 0.9  # a face is a rectangle when its hull fills this share of its rectangle (a disc: 0.79)
+SQUARE = 0.87  # a face is elongated when its short side is less than this share of its long side
+ANGLES = np.deg2rad(np.arange(0.0, 90.0, 0.5))  # the rectangle's turns searched
+
+
+@dataclass
+class TopFace:
+    centre: np.ndarray  # (3,) camera frame, on the face's plane
+    axes: np.ndarray  # (2, 3) unit vectors along the rectangle's sides, the long side first
+    half: np.ndarray  # (2,) half side lengths, metres, the long side's first
+    normal: np.ndarray  # (3,) the support's normal, toward the camera
+
+    @property
+    def aspect(self) -> float:
+        """Short side / long side (1: a square)."""
+        return float(self.half[1] / self.half[0])
+
+    def ray_hit(self, px: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """(N, 3) points where the pixels' rays meet the face's plane."""
+        rays = geometry.unproject(np.asarray(px, np.float64).reshape(-1, 2), np.ones(len(px)), k)
+        depth = (self.centre @ self.normal) / (rays @ self.normal)
+        return rays * depth[:, None]
+
+    def coords(self, px: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """(N, 2) places of the pixels' points in the rectangle, each axis scaled to [-1, 1]."""
+        return (self.ray_hit(px, k) - self.centre) @ self.axes.T / self.half
+
+    def place(self, coords: np.ndarray, k: np.ndarray, turn: int = 0) -> np.ndarray:
+        """(N, 2) pixels of the places `coords`, the rectangle turned by `turn` quarter turns."""
+        a, b = self.axes
+        ha, hb = self.half
+        frames = (((a, ha), (b, hb)), ((b, hb), (-a, ha)), ((-a, ha), (-b, hb)), ((-b, hb), (a, ha)))
+        (x, hx), (y, hy) = frames[turn % 4]
+        c = np.asarray(coords, np.float64).reshape(-1, 2)
+        return geometry.project(self.centre + c[:, :1] * hx * x + c[:, 1:] * hy * y, k)
+
+
+def _support_plane(points: np.ndarray, rng: np.random.Generator, iters: int = 100):
+    """(normal toward the camera, offset) of the plane most of `points` lie on (RANSAC, refined)."""
+    best, count = None, -1
+    for _ in range(iters):
+        a, b, c = points[rng.choice(len(points), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        if np.linalg.norm(n) < 1e-12:
+            continue
+        n /= np.linalg.norm(n)
+        inliers = np.abs(points @ n - a @ n) < PLANE_TOLERANCE_M
+        if inliers.sum() > count:
+            best, count = inliers, inliers.sum()
+    on = points[best]
+    centre = on.mean(0)
+    n = np.linalg.svd(on - centre, full_matrices=False)[2][2]
+    if n @ centre > 0:  # the camera (the origin) on the positive side
+        n = -n
+    return n, float(n @ centre)
+
+
+def _min_rectangle(q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(turn, centre (2,), half sides (2,)) of the smallest-area rectangle around 2D points, and the
+    share of it their convex hull fills."""
+    best = None
+    for t in ANGLES:
+        r = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+        z = q @ r.T
+        lo, hi = z.min(0), z.max(0)
+        area = float(np.prod(hi - lo))
+        if best is None or area < best[0]:
+            best = (area, t, r.T @ ((lo + hi) / 2), (hi - lo) / 2)
+    try:
+        hull = ConvexHull(q).volume  # a 2D hull's volume is its area
+    except QhullError:  # all on a line
+        hull = 0.0
+    return best[1], best[2], best[3], hull / max(best[0], 1e-12)
+
+
+def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray) -> TopFace | None:
+    """The top face holding pixel `seed_px` of z-depth map `depth` (metres), or None where there is
+    none: no flat region standing MIN_HEIGHT_M above a support plane, one that leaves the window
+    (a table, a wall), is too small to measure, or is no rectangle (a disc, a hexagon: their sides
+    do not say how they are turned)."""
+    from scipy import ndimage
+
+    d = depth[..., 0] if depth.ndim == 3 else depth
+    h, w = d.shape
+    r = max(8, int(round(WINDOW * np.hypot(h, w))))
+    u0, v0 = (int(round(x)) for x in np.asarray(seed_px).ravel()[:2])
+    if not (0 <= u0 < w and 0 <= v0 < h):
+        return None
+    y0, y1, x0, x1 = max(0, v0 - r), min(h, v0 + r + 1), max(0, u0 - r), min(w, u0 + r + 1)
+    win = d[y0:y1, x0:x1].astype(np.float64)
+    ok = np.isfinite(win) & (win > 0.05)
+    if ok.sum() < 50:
+        return None
+    vs, us = np.mgrid[y0:y1, x0:x1]
+    pts = geometry.unproject(np.stack([us[ok], vs[ok]], 1), win[ok], k)
+    normal, offset = _support_plane(pts, np.random.default_rng(0))
+    height = np.full(win.shape, np.nan)
+    height[ok] = pts @ normal - offset  # distance above the support, toward the camera
+    seed = height[max(0, v0 - y0 - 1):v0 - y0 + 2, max(0, u0 - x0 - 1):u0 - x0 + 2]
+    if not np.isfinite(seed).any() or np.nanmedian(seed) < MIN_HEIGHT_M:
+        return None
+    top_h = float(np.nanmedian(seed))
+    flat = np.abs(np.nan_to_num(height, nan=-1.0) - top_h) < FLAT_M
+    labels, _ = ndimage.label(flat)
+    label = np.bincount(labels[max(0, v0 - y0 - 1):v0 - y0 + 2, max(0, u0 - x0 - 1):u0 - x0 + 2].ravel()).argmax()
+    face = (labels == label) & (label > 0)
+    border = face[0].any() or face[-1].any() or face[:, 0].any() or face[:, -1].any()
+    if face.sum() < MIN_PIXELS or border:
+        return None
+    fp = geometry.unproject(np.stack([us[face], vs[face]], 1), win[face], k)
+    e1 = np.cross(normal, np.eye(3)[np.argmin(np.abs(normal))])  # a basis of the plane
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    turn, c2, half, fill = _min_rectangle(np.stack([fp @ e1, fp @ e2], 1))
+    if fill < RECTANGLE:
+        return None
+    along = np.cos(turn) * e1 + np.sin(turn) * e2
+    across = np.cross(normal, along)
+    if half[1] > half[0]:  # the long side first
+        along, across, half = across, -along, half[::-1]
+    level = float(np.median(fp @ normal))
+    return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal)
+
+
+def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, groups: list[np.ndarray]) -> list:
+    """The annotation side: for each point, its place on its object's top face and the face's aspect,
+    [s, t, aspect], or None. A group's face is measured from each of its points in turn until one
+    holds every point of the group (within EDGE); groups whose points lie on no one face get None."""
+    out: list = [None] * len(points)
+    for idx in groups:
+        if len(idx) < 2:  # one point: no turn to read
+            continue
+        for seed in idx:
+            face = measure(depth, k, points[seed])
+            if face is None:
+                continue
+            st = face.coords(points[idx], k)
+            if np.all(np.abs(st) <= EDGE):
+                for i, c in zip(idx, st, strict=True):
+                    out[i] = [round(float(c[0]), 4), round(float(c[1]), 4), round(face.aspect, 4)]
+                break
+    return out
+
+
+def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.ndarray,
+                max_shift: float) -> np.ndarray | None:
+    """The episode side: pixels of one group's points (`coords`: face_coords' [s, t, aspect]) on the
+    face measured at the guess of its most interior point, turned to lie nearest `guess` (the
+    correspondence's pixels); None when there is no face there or the placed points lie further
+    than `max_shift` pixels from the guess on average (another object, an occluder). Where both the
+    annotated face and this one are elongated, only the turns that keep the long side long count (a
+    box's quarter turn is another box)."""
+    st = coords[:, :2]
+    face = measure(depth, k, guess[np.argmin(np.abs(st).max(1))])
+    if face is None:
+        return None
+    turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
+    placed = [face.place(st, k, t) for t in turns]
+    shift = [float(np.linalg.norm(p - guess, axis=1).mean()) for p in placed]
+    best = int(np.argmin(shift))
+    return placed[best].astype(np.float32) if shift[best] <= max_shift else None

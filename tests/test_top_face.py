@@ -1,0 +1,92 @@
+"""The top face of a resting object, measured from the sim's depth (lerobot_p3po/top_face.py), and the
+pipeline placing an annotation's corners on it."""
+
+import numpy as np
+import pytest
+
+from lerobot_p3po import top_face
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.imaging import group_points
+from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+from lerobot_p3po.sims.xarm.env import XarmLiftEnv
+
+POINTS = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip", "right_fingertip"]
+
+
+def _reset(env, seed):
+    obs, _ = env.reset(seed=seed)
+    cols = [list(env.landmark_names).index(n) for n in POINTS]
+    k = obs["camera_intrinsics"].reshape(3, 3)
+    return obs["pixels"], obs["depth"][..., 0], k, obs["landmarks_px"].reshape(-1, 2)[cols]
+
+
+def _turn_in_table(face, k, env):
+    """The face's long side's turn about the table's vertical, in the world, degrees."""
+    along = env.world_from_camera[:3, :3] @ face.axes[0]
+    return np.degrees(np.arctan2(along[1], along[0]))
+
+
+@pytest.mark.parametrize("seed", [3, 11, 24])
+def test_a_turned_box_or_cube_is_measured_to_a_degree_and_a_few_millimetres(seed):
+    env = XarmLiftEnv(object="[cube,box]", object_yaw_range=45)
+    rgb, depth, k, gt = _reset(env, seed)
+    face = top_face.measure(depth, k, gt[0])
+    assert face is not None
+    shape = env.shape
+    assert np.allclose(sorted(face.half), sorted([shape.half_length, shape.grasp_half_width]), atol=0.004)
+    yaw = np.degrees(env.object_yaw)
+    sym = 90.0 if shape.name == "cube" else 180.0  # the long side's direction says the yaw up to this
+    err = (_turn_in_table(face, k, env) - yaw + sym / 2) % sym - sym / 2
+    assert abs(err) < 1.5, (shape.name, yaw, err)
+    # each corner of the measured face projects within a pixel of the ground truth's nearest corner
+    corners = np.stack([face.place(np.array([[1.0, 1.0]]), k, t)[0] for t in range(4)])
+    for name in ("object_top_corner_pp", "object_top_corner_mm"):
+        c = gt[POINTS.index(name)]
+        assert np.linalg.norm(corners - c, axis=1).min() < 1.0
+
+
+def test_round_faces_the_table_and_thin_air_have_no_face():
+    env = XarmLiftEnv(object="cylinder")
+    rgb, depth, k, gt = _reset(env, 0)
+    assert top_face.measure(depth, k, gt[0]) is None  # a disc: its sides do not say how it is turned
+    assert top_face.measure(depth, k, gt[0] + [0, 40]) is None  # the table in front of it
+    assert top_face.measure(depth, k, np.array([-5.0, 10.0])) is None  # outside the image
+
+
+def _annotation(env, seed):
+    rgb, depth, k, gt = _reset(env, seed)
+    ann = Annotation(points=gt.tolist(), labels=POINTS, image_size=list(rgb.shape[:2]), object_ids=[0, 0, 0, 1, 1],
+                     landmarks=POINTS, image=rgb)
+    ann.top_face = top_face.face_coords(depth, k, ann.points_array, group_points(ann.points_array, (224, 224),
+                                                                              ann.object_ids))
+    return ann
+
+
+def test_the_annotation_keeps_each_top_face_point_s_place_and_survives_its_file(tmp_path):
+    env = XarmLiftEnv(object="[cube,box]", object_yaw_range=45)
+    ann = _annotation(env, 0)  # seed 0 draws the box
+    centre, pp, mm, left, right = ann.top_face
+    assert left is None and right is None  # the fingertips lie on no top face
+    assert np.allclose(centre[:2], [0, 0], atol=0.05) and np.allclose(np.abs(pp[:2]), 1, atol=0.06)
+    assert np.allclose(np.abs(mm[:2]), 1, atol=0.06) and np.sign(pp[0]) == -np.sign(mm[0])
+    assert 0.4 < centre[2] < 0.55  # the box's 4.9 x 10.5 cm top
+    back = Annotation.load(ann.save(tmp_path / "a.json"))
+    assert back.top_face == ann.top_face
+    bad = ann.to_dict()
+    bad["top_face"] = [[0.0, 0.0]] * 5
+    with pytest.raises(Exception, match="top_face must hold one"):
+        Annotation.from_dict(bad).validate()
+
+
+@pytest.mark.parametrize("seed", [1, 11])  # cubes turned 20-40 degrees, on which a box's template misplaces corners
+def test_the_pipeline_puts_a_box_s_corners_on_a_turned_cube_s_corners(seed):
+    env = XarmLiftEnv(object="[cube,box]", object_yaw_range=45)
+    ann = _annotation(env, 0)
+    rgb, depth, k, gt = _reset(env, seed)
+    err = {}
+    for on in (True, False):
+        pipe = KeypointPipeline(ann, PipelineSettings(top_faces=on))
+        pipe.reset()
+        frame = pipe(rgb, depth, k)
+        err[on] = np.linalg.norm(frame.points_2d[:3] - gt[:3], axis=1).max()
+    assert err[True] < 0.5 and err[False] > 3.0, err
