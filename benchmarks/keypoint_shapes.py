@@ -30,7 +30,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from keypoint_quality import NAMES, SEL, fmt, rollout, run_episode, summarise  # noqa: E402
 
 from lerobot_p3po.annotation import Annotation  # noqa: E402
+from lerobot_p3po.imaging import group_points  # noqa: E402
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings  # noqa: E402
+from lerobot_p3po.top_face import face_coords  # noqa: E402
 
 YAW = {"control_yaw": True}
 TRAINING = {"object": "[cube,box]", "object_yaw_range": 45, **YAW}
@@ -55,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tracker_options", default="{}", help="more tracker options, JSON")
     ap.add_argument("--corr_options", default="{}", help="more correspondence options, JSON")
     ap.add_argument("--object_ids", default="0,0,0,1,1", help="the annotation's object of each point")
+    ap.add_argument("--no_top_faces", action="store_true", help="annotations without their top faces")
     ap.add_argument("--cache", default="outputs/bench/shape_rollouts")
     ap.add_argument("--json", default="outputs/bench/keypoint_shapes.json")
     a = ap.parse_args(argv)
@@ -72,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         ann = Annotation(points=ref["lm"][0][SEL].tolist(), labels=list(NAMES), image_size=list(ref["rgb"].shape[1:3]),
                          landmarks=list(NAMES), image=ref["rgb"][0],
                          object_ids=[int(i) for i in a.object_ids.split(",")])
+        if not a.no_top_faces:  # as `annotate` does on a dataset with depth (lerobot_p3po/top_face.py)
+            ann.top_face = face_coords(ref["depth"][0].astype(np.float32), ref["K"], ann.points_array,
+                                       group_points(ann.points_array, tuple(ann.image_size), ann.object_ids))
         pipes.append(KeypointPipeline(ann, PipelineSettings(options=options)))
     report = {"command": " ".join(["keypoint_shapes.py", *(argv if argv is not None else sys.argv[1:])]),
               "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "conditions": {}}
