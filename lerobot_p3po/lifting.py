@@ -131,6 +131,11 @@ class PointLifter:
         if self._z is not None:
             self._z[np.asarray(index)] = np.nan
 
+    def hold(self, index, z: np.ndarray) -> None:
+        """Sets the depth the points `index` carry to the next frame (measured by other means)."""
+        if self._z is not None:
+            self._z[np.asarray(index)] = z
+
     def __call__(self, rgb, pts, vis, depth, intrinsics, world_from_camera=None):
         """(K, 2) points and their visibility on this frame -> (K, 3) points (camera frame, or world
         frame when `world_from_camera` is given) and the visibility as depth sees it.

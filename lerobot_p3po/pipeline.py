@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lerobot_p3po import geometry
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.correspondence import BACKENDS as CORRESPONDENCE
 from lerobot_p3po.correspondence import make_correspondence
@@ -67,7 +68,9 @@ class PipelineSettings:
     # Top faces: with depth, the points the annotation has on an object's top face (measured from the
     # annotated frame's depth, top_face.py) are put at the same places on the top face each episode's
     # first frame shows, turned as the correspondence found the object (within TOP_FACE_SHIFT of its
-    # guess); elsewhere the correspondence's points stand.
+    # guess), and on every later frame where that face is measured again with the same sides (not
+    # covered) near the tracker's points; such points take their 3D place on the face, not a depth
+    # reading at their pixel. Elsewhere the correspondence's and the tracker's points stand.
     top_faces: bool = True
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
     options: dict = field(default_factory=dict)
@@ -115,6 +118,7 @@ class KeypointPipeline:
         # (tracker group indices, their places on the face) of every group lying on one top face
         self._faces = [(idx, np.asarray([faces[i] for i in idx], np.float64)) for idx in self.tracker.groups
                        if faces is not None and len(idx) > 1 and all(faces[i] is not None for i in idx)]
+        self._first_face: list = [None] * len(self._faces)  # each face group's face on this episode's first frame
 
     @property
     def num_points(self) -> int:
@@ -123,6 +127,7 @@ class KeypointPipeline:
     def reset(self) -> None:
         self._frame = 0
         self.lifter.reset()
+        self._first_face = [None] * len(self._faces)
 
     def _restart(self, rgb: np.ndarray, g: int, found: np.ndarray, scores: list, pts, vis) -> None:
         """Restarts object `g` where the correspondence found it, if it matches at least
@@ -169,15 +174,29 @@ class KeypointPipeline:
         for g in due:
             self._restart(rgb, g, found, scores, pts, vis)
 
-    def _place_on_faces(self, pts: np.ndarray, depth: np.ndarray, k: np.ndarray) -> None:
-        """Moves each top-face group's points onto the top face measured at them (see PipelineSettings)."""
+    def _place_on_faces(self, pts: np.ndarray, depth: np.ndarray | None, intrinsics) -> dict:
+        """Moves each top-face group's points onto its top face where it is measured (see
+        PipelineSettings); returns {point index: its 3D place (camera frame)}."""
         from lerobot_p3po.top_face import place_group
 
+        if not self._faces or depth is None or intrinsics is None:
+            return {}
+        k = np.asarray(intrinsics, np.float64).reshape(3, 3)
         shift = TOP_FACE_SHIFT * float(np.hypot(*depth.shape[:2]))
-        for idx, coords in self._faces:
-            placed = place_group(depth, k, coords, pts[idx], shift)
-            if placed is not None:
-                pts[idx] = placed
+        on_face = {}
+        for j, (idx, coords) in enumerate(self._faces):
+            first = self._first_face[j]
+            if self._frame > 0 and first is None:  # not found on the first frame: the object's own points
+                continue
+            found = place_group(depth, k, coords, pts[idx], shift, like=first)
+            if found is None:
+                continue
+            face, turn = found
+            if first is None:
+                self._first_face[j] = face
+            pts[idx] = face.place(coords[:, :2], k, turn)
+            on_face |= dict(zip(idx.tolist(), face.points(coords[:, :2], turn), strict=True))
+        return on_face
 
     def __call__(
         self,
@@ -194,8 +213,7 @@ class KeypointPipeline:
         if self._frame == 0:
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
-            if self._faces and depth is not None and intrinsics is not None:
-                self._place_on_faces(pts, depth, np.asarray(intrinsics, np.float64).reshape(3, 3))
+            on_face = self._place_on_faces(pts, depth, intrinsics)
             vis = np.asarray(self.tracker.init(rgb, pts), dtype=bool).reshape(-1)
             if self._redetect:
                 self._first_scores = list(self.correspondence.last_scores)
@@ -208,6 +226,7 @@ class KeypointPipeline:
                 if self._frame <= self.settings.settle_frames:
                     self._settle(rgb, pts, vis)
                 self._redetect_lost(rgb, pts, vis)
+            on_face = self._place_on_faces(pts, depth, intrinsics)
         self._frame += 1
         if s.depth == "none":  # 2D keypoints: (u, v, 0)
             return KeypointFrame(pts, np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1), vis)
@@ -215,7 +234,14 @@ class KeypointPipeline:
             raise P3POError("--depth=dataset but there is no depth image: use --depth=depth_anything or none")
         if s.frame == "world" and world_from_camera is None:
             raise P3POError("frame=world needs camera extrinsics: record them or use frame=camera")
-        p3, vis = self.lifter(rgb, pts, vis, depth, intrinsics, world_from_camera if s.frame == "world" else None)
+        world = world_from_camera if s.frame == "world" else None
+        p3, vis = self.lifter(rgb, pts, vis, depth, intrinsics, world)
+        if on_face:  # seen on its measured top face: there, and visible
+            idx = np.fromiter(on_face, int)
+            cam = np.stack(list(on_face.values()))
+            self.lifter.hold(idx, cam[:, 2])
+            p3[idx] = cam if world is None else geometry.camera_to_world(cam, np.asarray(world).reshape(4, 4))
+            vis[idx] = True
         return KeypointFrame(pts, p3, vis)
 
 

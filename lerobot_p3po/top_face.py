@@ -30,8 +30,10 @@ MIN_HEIGHT_M = 0.01  # a top face stands at least this far above its support
 FLAT_M = 0.006  # a top face's pixels lie within this of the height at its seed pixel
 MIN_PIXELS = 8
 EDGE = 1.3  # an annotated point lies on the face when its place is within this in both axes
-RECTANGLE = 0.9  # a face is a rectangle when its hull fills this share of its rectangle (a disc: 0.79)
+RECTANGLE = 0.885  # a face is a rectangle when its hull fills this share of its rectangle: boxes and cubes
+# 0.94-0.99 on the sim's raw depth (0.90 on a thin face in float16 depth), discs 0.78-0.87, hexagons 0.76-0.84
 SQUARE = 0.87  # a face is elongated when its short side is less than this share of its long side
+SAME = 0.1  # on later frames a face is the episode's first face when each side is within this share of its
 ANGLES = np.deg2rad(np.arange(0.0, 90.0, 0.5))  # the rectangle's turns searched
 
 
@@ -41,6 +43,7 @@ class TopFace:
     axes: np.ndarray  # (2, 3) unit vectors along the rectangle's sides, the long side first
     half: np.ndarray  # (2,) half side lengths, metres, the long side's first
     normal: np.ndarray  # (3,) the support's normal, toward the camera
+    support: float  # the support plane: the points p with p . normal == support
 
     @property
     def aspect(self) -> float:
@@ -57,29 +60,30 @@ class TopFace:
         """(N, 2) places of the pixels' points in the rectangle, each axis scaled to [-1, 1]."""
         return (self.ray_hit(px, k) - self.centre) @ self.axes.T / self.half
 
-    def place(self, coords: np.ndarray, k: np.ndarray, turn: int = 0) -> np.ndarray:
-        """(N, 2) pixels of the places `coords`, the rectangle turned by `turn` quarter turns."""
+    def points(self, coords: np.ndarray, turn: int = 0) -> np.ndarray:
+        """(N, 3) camera-frame points at the places `coords`, the rectangle turned by `turn` quarter turns."""
         a, b = self.axes
         ha, hb = self.half
         frames = (((a, ha), (b, hb)), ((b, hb), (-a, ha)), ((-a, ha), (-b, hb)), ((-b, hb), (a, ha)))
         (x, hx), (y, hy) = frames[turn % 4]
         c = np.asarray(coords, np.float64).reshape(-1, 2)
-        return geometry.project(self.centre + c[:, :1] * hx * x + c[:, 1:] * hy * y, k)
+        return self.centre + c[:, :1] * hx * x + c[:, 1:] * hy * y
+
+    def place(self, coords: np.ndarray, k: np.ndarray, turn: int = 0) -> np.ndarray:
+        """(N, 2) pixels of the places `coords`, the rectangle turned by `turn` quarter turns."""
+        return geometry.project(self.points(coords, turn), k)
 
 
 def _support_plane(points: np.ndarray, rng: np.random.Generator, iters: int = 100):
-    """(normal toward the camera, offset) of the plane most of `points` lie on (RANSAC, refined)."""
-    best, count = None, -1
-    for _ in range(iters):
-        a, b, c = points[rng.choice(len(points), 3, replace=False)]
-        n = np.cross(b - a, c - a)
-        if np.linalg.norm(n) < 1e-12:
-            continue
-        n /= np.linalg.norm(n)
-        inliers = np.abs(points @ n - a @ n) < PLANE_TOLERANCE_M
-        if inliers.sum() > count:
-            best, count = inliers, inliers.sum()
-    on = points[best]
+    """(normal toward the camera, offset) of the plane most of `points` lie on (RANSAC on every
+    fourth point, refined on all of them)."""
+    a, b, c = (points[rng.integers(0, len(points), iters)] for _ in range(3))
+    n = np.cross(b - a, c - a)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / np.maximum(length, 1e-12)
+    count = (np.abs(points[::4] @ n.T - np.sum(a * n, axis=1)) < PLANE_TOLERANCE_M).sum(0) * (length[:, 0] > 1e-12)
+    best = int(np.argmax(count))
+    on = points[np.abs(points @ n[best] - a[best] @ n[best]) < PLANE_TOLERANCE_M]
     centre = on.mean(0)
     n = np.linalg.svd(on - centre, full_matrices=False)[2][2]
     if n @ centre > 0:  # the camera (the origin) on the positive side
@@ -87,29 +91,42 @@ def _support_plane(points: np.ndarray, rng: np.random.Generator, iters: int = 10
     return n, float(n @ centre)
 
 
-def _min_rectangle(q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+def _min_rectangle(q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, float]:
     """(turn, centre (2,), half sides (2,)) of the smallest-area rectangle around 2D points, and the
     share of it their convex hull fills."""
-    best = None
-    for t in ANGLES:
-        r = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
-        z = q @ r.T
-        lo, hi = z.min(0), z.max(0)
-        area = float(np.prod(hi - lo))
-        if best is None or area < best[0]:
-            best = (area, t, r.T @ ((lo + hi) / 2), (hi - lo) / 2)
+    cos, sin = np.cos(ANGLES), np.sin(ANGLES)
+    u, v = q @ np.stack([cos, sin]), q @ np.stack([-sin, cos])  # (N, angles): the points in each turned frame
+    lo, hi = np.stack([u.min(0), v.min(0)]), np.stack([u.max(0), v.max(0)])
+    area = np.prod(hi - lo, axis=0)
+    i = int(np.argmin(area))
+    mid = (lo[:, i] + hi[:, i]) / 2
+    r = np.array([[cos[i], sin[i]], [-sin[i], cos[i]]])
     try:
         hull = ConvexHull(q).volume  # a 2D hull's volume is its area
     except QhullError:  # all on a line
         hull = 0.0
-    return best[1], best[2], best[3], hull / max(best[0], 1e-12)
+    return float(ANGLES[i]), r.T @ mid, (hi[:, i] - lo[:, i]) / 2, hull / max(float(area[i]), 1e-12)
 
 
-def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray) -> TopFace | None:
+def _refit_plane(points: np.ndarray, normal: np.ndarray, offset: float):
+    """The plane near (normal, offset) that the points within 3 tolerances of it lie on (least
+    squares), or None when too few do (the view moved too far: fit afresh)."""
+    near = points[np.abs(points @ normal - offset) < 3 * PLANE_TOLERANCE_M]
+    if len(near) < 0.25 * len(points):
+        return None
+    centre = near.mean(0)
+    n = np.linalg.svd(near - centre, full_matrices=False)[2][2]
+    if n @ normal < 0:
+        n = -n
+    return n, float(n @ centre)
+
+
+def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopFace | None = None) -> TopFace | None:
     """The top face holding pixel `seed_px` of z-depth map `depth` (metres), or None where there is
     none: no flat region standing MIN_HEIGHT_M above a support plane, one that leaves the window
     (a table, a wall), is too small to measure, or is no rectangle (a disc, a hexagon: their sides
-    do not say how they are turned)."""
+    do not say how they are turned). `support`: a face measured on an earlier frame of the same view,
+    whose support plane is refined instead of searched for afresh (ten times faster)."""
     from scipy import ndimage
 
     d = depth[..., 0] if depth.ndim == 3 else depth
@@ -125,7 +142,8 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray) -> TopFace | 
         return None
     vs, us = np.mgrid[y0:y1, x0:x1]
     pts = geometry.unproject(np.stack([us[ok], vs[ok]], 1), win[ok], k)
-    normal, offset = _support_plane(pts, np.random.default_rng(0))
+    plane = _refit_plane(pts, support.normal, support.support) if support is not None else None
+    normal, offset = plane or _support_plane(pts, np.random.default_rng(0))
     height = np.full(win.shape, np.nan)
     height[ok] = pts @ normal - offset  # distance above the support, toward the camera
     seed = height[max(0, v0 - y0 - 1):v0 - y0 + 2, max(0, u0 - x0 - 1):u0 - x0 + 2]
@@ -151,7 +169,7 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray) -> TopFace | 
     if half[1] > half[0]:  # the long side first
         along, across, half = across, -along, half[::-1]
     level = float(np.median(fp @ normal))
-    return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal)
+    return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal, offset)
 
 
 def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, groups: list[np.ndarray]) -> list:
@@ -174,20 +192,21 @@ def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, groups: li
     return out
 
 
-def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.ndarray,
-                max_shift: float) -> np.ndarray | None:
-    """The episode side: pixels of one group's points (`coords`: face_coords' [s, t, aspect]) on the
-    face measured at the guess of its most interior point, turned to lie nearest `guess` (the
-    correspondence's pixels); None when there is no face there or the placed points lie further
-    than `max_shift` pixels from the guess on average (another object, an occluder). Where both the
-    annotated face and this one are elongated, only the turns that keep the long side long count (a
-    box's quarter turn is another box)."""
+def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.ndarray, max_shift: float,
+                like: TopFace | None = None) -> tuple[TopFace, int] | None:
+    """The episode side: the face of one group's points (`coords`: face_coords' [s, t, aspect]),
+    measured at the guess of its most interior point, and the quarter turn that puts the points
+    nearest `guess` (the correspondence's or the tracker's pixels); None when there is no face there
+    or the placed points lie further than `max_shift` pixels from the guess on average (another
+    object, an occluder). Where both the annotated face and this one are elongated, only the turns
+    that keep the long side long count (a box's quarter turn is another box). `like`: this episode's
+    face on an earlier frame; a face whose sides differ from its by more than SAME is not taken (a
+    hand covering part of it)."""
     st = coords[:, :2]
-    face = measure(depth, k, guess[np.argmin(np.abs(st).max(1))])
-    if face is None:
+    face = measure(depth, k, guess[np.argmin(np.abs(st).max(1))], like)
+    if face is None or (like is not None and np.any(np.abs(face.half - like.half) > SAME * like.half)):
         return None
     turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
-    placed = [face.place(st, k, t) for t in turns]
-    shift = [float(np.linalg.norm(p - guess, axis=1).mean()) for p in placed]
+    shift = [float(np.linalg.norm(face.place(st, k, t) - guess, axis=1).mean()) for t in turns]
     best = int(np.argmin(shift))
-    return placed[best].astype(np.float32) if shift[best] <= max_shift else None
+    return (face, turns[best]) if shift[best] <= max_shift else None

@@ -90,3 +90,29 @@ def test_the_pipeline_puts_a_box_s_corners_on_a_turned_cube_s_corners(seed):
         frame = pipe(rgb, depth, k)
         err[on] = np.linalg.norm(frame.points_2d[:3] - gt[:3], axis=1).max()
     assert err[True] < 0.5 and err[False] > 3.0, err
+
+
+def test_a_resting_object_s_points_keep_their_place_on_its_face_frame_after_frame():
+    """Through the expert's approach to a turned cube, the points stay on the cube's measured face
+    (3D within millimetres of the ground truth); without the faces the tracker's lifted points are
+    off by several times as much."""
+    from lerobot_p3po.sims.xarm.expert import run_expert_episode
+
+    env = XarmLiftEnv(object="[cube,box]", object_yaw_range=45, control_yaw=True)
+    ann = _annotation(env, 0)
+    cols = [list(env.landmark_names).index(n) for n in POINTS[:3]]
+    err = {}
+    for on in (True, False):
+        pipe = KeypointPipeline(ann, PipelineSettings(top_faces=on))
+        pipe.reset()
+        errors = []
+
+        def step(obs, action, pipe=pipe, errors=errors):
+            f = pipe(obs["pixels"], obs["depth"][..., 0], obs["camera_intrinsics"].reshape(3, 3))
+            gt = obs["landmarks_3d"].reshape(-1, 3)[cols]
+            if len(errors) < 40:  # the approach: the cube rests, the hand above it
+                errors.append(np.linalg.norm(f.points_3d[:3] - gt, axis=1))
+
+        run_expert_episode(env, seed=11, max_steps=40, on_step=step)
+        err[on] = float(np.median(errors))
+    assert err[True] < 0.003 and err[False] > 2 * err[True], err
