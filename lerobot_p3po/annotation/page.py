@@ -348,6 +348,9 @@ def _top_faces(ann: Annotation, frames: dict[str, Frame]) -> list | None:
     from lerobot_p3po.imaging import group_points
     from lerobot_p3po.top_face import face_coords
 
+    if all(frames[c].depth is None for c in ann.camera_names):
+        return None
+    ann.validate()  # the callers' one-line errors for bad input, before any is measured
     out: list = [None] * ann.num_points
     for camera in ann.camera_names:
         f, sub = frames[camera], ann.for_camera(camera)
