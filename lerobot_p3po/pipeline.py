@@ -3,7 +3,8 @@
 Per episode: the first frame goes through semantic correspondence (annotation -> this scene),
 every later frame through the point tracker, one frame per step, as at deployment; an object the
 tracker has lost is looked for again by the correspondence (re-detection). Each frame's 2D points
-are lifted to 3D with depth and the camera intrinsics.
+are lifted to 3D with depth and the camera intrinsics; points on a box's or cube's top face are put
+on the face measured from the depth, where it is seen whole (top_face.py).
 
 Several cameras (MultiCameraPipeline): one KeypointPipeline per camera of the annotation, each on its
 own stream (its frames, depth, intrinsics), and their points put back in annotation order.
