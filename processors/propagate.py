@@ -107,6 +107,7 @@ class PropagateConfig:
     depth_key: str | None = None
     intrinsics: str | None = None  # fx,fy,cx,cy (the camera used) or a JSON file {camera key: 3x3 K}
     depth_window: int = 2  # lifting reads the median valid depth in a (2w+1)^2 window
+    top_faces: bool = True  # points on a box's or cube's top face go on the face measured from the depth
     dift: DIFTOptions = field(default_factory=DIFTOptions)
     dinov2: DINOv2Options = field(default_factory=DINOv2Options)
     depth_anything: DepthAnythingOptions = field(default_factory=DepthAnythingOptions)
@@ -124,7 +125,7 @@ def pipeline_settings(cfg: PropagateConfig) -> PipelineSettings:
             options[stage] = asdict(opts)
     return PipelineSettings(
         correspondence=cfg.correspondence, tracker=cfg.tracker, depth=cfg.depth, frame=cfg.frame,
-        depth_window=cfg.depth_window, options=options,
+        depth_window=cfg.depth_window, top_faces=cfg.top_faces, options=options,
     ).validate()
 
 

@@ -323,3 +323,31 @@ def test_deep_backend_without_weights_fails_before_any_output(work, tmp_path):
     assert len(lines) == 1 and lines[0].startswith("error: ") and len(lines[0]) <= 200, lines
     assert "nobody/no-such-model" in lines[0] and "Traceback" not in r.stderr
     assert not dst.exists() and not dst.with_name(dst.name + ".partial").exists()
+
+
+def test_annotate_measures_top_faces_and_propagate_puts_points_on_them(work, tmp_path):
+    """`annotate --from_landmarks` on a dataset with depth keeps the object points' places on the
+    cube's top face; propagated with them the object's 3D points are nearer the sim's landmarks than
+    with --top_faces=false, and the choice is saved with the keypoints."""
+    import pyarrow.parquet as pq
+
+    from lerobot_p3po.annotation import page as annotate
+
+    _, src, _ = work
+    ann_path = tmp_path / "faces.json"
+    annotate.main(["--dataset.repo_id=local/src", f"--dataset.root={src}", f"--output={ann_path}",
+                   f"--from_landmarks={','.join(NAMES)}"])
+    faces = Annotation.load(ann_path).top_face
+    assert faces is not None and all(f is not None for f in faces[:3]) and faces[3] is None  # not the fingertip
+    err = {}
+    for flag in ("--top_faces=true", "--top_faces=false"):
+        dst = tmp_path / flag[-5:]
+        prop.main(args(src, ann_path, dst, flag, "--output.points_only=true"))
+        t = pq.read_table(sorted((dst / "data").glob("*/*.parquet"))).to_pandas()
+        kp = np.stack(t[prop.KEYPOINTS].values).reshape(len(t), -1, 3)[:, :3]
+        gt = np.stack(t["observation.landmarks_3d"].values).reshape(len(t), -1, 3)
+        gt = gt[:, [LANDMARK_NAMES.index(n) for n in NAMES[:3]]]
+        err[flag] = float(np.median(np.linalg.norm(kp - gt, axis=-1)))
+        info = json.loads((dst / "meta" / "info.json").read_text())
+        assert info["features"][prop.KEYPOINTS]["info"]["p3po_pipeline"]["top_faces"] == (flag == "--top_faces=true")
+    assert err["--top_faces=true"] < 0.6 * err["--top_faces=false"], err
