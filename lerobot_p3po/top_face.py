@@ -33,7 +33,7 @@ EDGE = 1.3  # an annotated point lies on the face when its place is within this 
 RECTANGLE = 0.885  # a face is a rectangle when its hull fills this share of its rectangle: boxes and cubes
 # 0.94-0.99 on the sim's raw depth (0.90 on a thin face in float16 depth), discs 0.78-0.87, hexagons 0.76-0.84
 SQUARE = 0.87  # a face is elongated when its short side is less than this share of its long side
-SAME = 0.1  # on later frames a face is the episode's first face when each side is within this share of its
+SAME = 0.1  # on later frames a face is the episode's first one when each side is within this share of that one's
 ANGLES = np.deg2rad(np.arange(0.0, 90.0, 0.5))  # the rectangle's turns searched
 
 
