@@ -30,7 +30,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 from keypoint_quality import NAMES, SEL, fmt, rollout, run_episode, summarise  # noqa: E402
 
 from lerobot_p3po.annotation import Annotation  # noqa: E402
-from lerobot_p3po.imaging import group_points  # noqa: E402
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings  # noqa: E402
 from lerobot_p3po.top_face import face_coords  # noqa: E402
 
@@ -77,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
                          object_ids=[int(i) for i in a.object_ids.split(",")])
         if not a.no_top_faces:  # as `annotate` does on a dataset with depth (lerobot_p3po/top_face.py)
             ann.top_face = face_coords(ref["depth"][0].astype(np.float32), ref["K"], ann.points_array,
-                                       group_points(ann.points_array, tuple(ann.image_size), ann.object_ids))
+                                       ann.image_size, ann.object_ids)
         pipes.append(KeypointPipeline(ann, PipelineSettings(options=options)))
     report = {"command": " ".join(["keypoint_shapes.py", *(argv if argv is not None else sys.argv[1:])]),
               "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "conditions": {}}

@@ -117,8 +117,8 @@ class KeypointPipeline:
         self._frame = 0  # frames since reset()
         faces = annotation.top_face if s.top_faces and s.depth != "none" else None
         # (tracker group indices, their places on the face) of every group lying on one top face
-        self._faces = [(idx, np.asarray([faces[i] for i in idx], np.float64)) for idx in self.tracker.groups
-                       if faces is not None and len(idx) > 1 and all(faces[i] is not None for i in idx)]
+        self._faces = [(idx, np.asarray([faces[i] for i in idx], np.float64)) for idx in (self.tracker.groups
+                       if faces else []) if len(idx) > 1 and all(faces[i] is not None for i in idx)]
         self._first_face: list = [None] * len(self._faces)  # each face group's face on this episode's first frame
 
     @property
@@ -195,8 +195,9 @@ class KeypointPipeline:
             face, turn = found
             if first is None:
                 self._first_face[j] = face
-            pts[idx] = face.place(coords[:, :2], k, turn)
-            on_face |= dict(zip(idx.tolist(), face.points(coords[:, :2], turn), strict=True))
+            cam = face.points(coords[:, :2], turn)
+            pts[idx] = geometry.project(cam, k)
+            on_face |= dict(zip(idx.tolist(), cam, strict=True))
         return on_face
 
     def __call__(

@@ -83,9 +83,13 @@ def _support_plane(points: np.ndarray, rng: np.random.Generator, iters: int = 10
     n = n / np.maximum(length, 1e-12)
     count = (np.abs(points[::4] @ n.T - np.sum(a * n, axis=1)) < PLANE_TOLERANCE_M).sum(0) * (length[:, 0] > 1e-12)
     best = int(np.argmax(count))
-    on = points[np.abs(points @ n[best] - a[best] @ n[best]) < PLANE_TOLERANCE_M]
-    centre = on.mean(0)
-    n = np.linalg.svd(on - centre, full_matrices=False)[2][2]
+    return _fit_plane(points[np.abs(points @ n[best] - a[best] @ n[best]) < PLANE_TOLERANCE_M])
+
+
+def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """(normal toward the camera, offset) of the least-squares plane through `points`."""
+    centre = points.mean(0)
+    n = np.linalg.svd(points - centre, full_matrices=False)[2][2]
     if n @ centre > 0:  # the camera (the origin) on the positive side
         n = -n
     return n, float(n @ centre)
@@ -112,13 +116,7 @@ def _refit_plane(points: np.ndarray, normal: np.ndarray, offset: float):
     """The plane near (normal, offset) that the points within 3 tolerances of it lie on (least
     squares), or None when too few do (the view moved too far: fit afresh)."""
     near = points[np.abs(points @ normal - offset) < 3 * PLANE_TOLERANCE_M]
-    if len(near) < 0.25 * len(points):
-        return None
-    centre = near.mean(0)
-    n = np.linalg.svd(near - centre, full_matrices=False)[2][2]
-    if n @ normal < 0:
-        n = -n
-    return n, float(n @ centre)
+    return _fit_plane(near) if len(near) >= 0.25 * len(points) else None
 
 
 def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopFace | None = None) -> TopFace | None:
@@ -146,13 +144,14 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopF
     normal, offset = plane or _support_plane(pts, np.random.default_rng(0))
     height = np.full(win.shape, np.nan)
     height[ok] = pts @ normal - offset  # distance above the support, toward the camera
-    seed = height[max(0, v0 - y0 - 1):v0 - y0 + 2, max(0, u0 - x0 - 1):u0 - x0 + 2]
+    around = (slice(max(0, v0 - y0 - 1), v0 - y0 + 2), slice(max(0, u0 - x0 - 1), u0 - x0 + 2))  # the seed's 3x3
+    seed = height[around]
     if not np.isfinite(seed).any() or np.nanmedian(seed) < MIN_HEIGHT_M:
         return None
     top_h = float(np.nanmedian(seed))
     flat = np.abs(np.nan_to_num(height, nan=-1.0) - top_h) < FLAT_M
     labels, _ = ndimage.label(flat)
-    label = np.bincount(labels[max(0, v0 - y0 - 1):v0 - y0 + 2, max(0, u0 - x0 - 1):u0 - x0 + 2].ravel()).argmax()
+    label = np.bincount(labels[around].ravel()).argmax()
     face = (labels == label) & (label > 0)
     border = face[0].any() or face[-1].any() or face[:, 0].any() or face[:, -1].any()
     if face.sum() < MIN_PIXELS or border:
@@ -172,12 +171,15 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopF
     return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal, offset)
 
 
-def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, groups: list[np.ndarray]) -> list:
+def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size, object_ids=None) -> list:
     """The annotation side: for each point, its place on its object's top face and the face's aspect,
-    [s, t, aspect], or None. A group's face is measured from each of its points in turn until one
+    [s, t, aspect], or None. The points are grouped into objects as the tracker groups them
+    (imaging.group_points); a group's face is measured from each of its points in turn until one
     holds every point of the group (within EDGE); groups whose points lie on no one face get None."""
+    from lerobot_p3po.imaging import group_points
+
     out: list = [None] * len(points)
-    for idx in groups:
+    for idx in group_points(points, tuple(image_size), object_ids):
         if len(idx) < 2:  # one point: no turn to read
             continue
         for seed in idx:

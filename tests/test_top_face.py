@@ -6,7 +6,6 @@ import pytest
 
 from lerobot_p3po import top_face
 from lerobot_p3po.annotation import Annotation
-from lerobot_p3po.imaging import group_points
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 from lerobot_p3po.sims.xarm.env import XarmLiftEnv
 
@@ -20,7 +19,7 @@ def _reset(env, seed):
     return obs["pixels"], obs["depth"][..., 0], k, obs["landmarks_px"].reshape(-1, 2)[cols]
 
 
-def _turn_in_table(face, k, env):
+def _turn_in_table(face, env):
     """The face's long side's turn about the table's vertical, in the world, degrees."""
     along = env.world_from_camera[:3, :3] @ face.axes[0]
     return np.degrees(np.arctan2(along[1], along[0]))
@@ -36,7 +35,7 @@ def test_a_turned_box_or_cube_is_measured_to_a_degree_and_a_few_millimetres(seed
     assert np.allclose(sorted(face.half), sorted([shape.half_length, shape.grasp_half_width]), atol=0.004)
     yaw = np.degrees(env.object_yaw)
     sym = 90.0 if shape.name == "cube" else 180.0  # the long side's direction says the yaw up to this
-    err = (_turn_in_table(face, k, env) - yaw + sym / 2) % sym - sym / 2
+    err = (_turn_in_table(face, env) - yaw + sym / 2) % sym - sym / 2
     assert abs(err) < 1.5, (shape.name, yaw, err)
     # each corner of the measured face projects within a pixel of the ground truth's nearest corner
     corners = np.stack([face.place(np.array([[1.0, 1.0]]), k, t)[0] for t in range(4)])
@@ -57,8 +56,7 @@ def _annotation(env, seed):
     rgb, depth, k, gt = _reset(env, seed)
     ann = Annotation(points=gt.tolist(), labels=POINTS, image_size=list(rgb.shape[:2]), object_ids=[0, 0, 0, 1, 1],
                      landmarks=POINTS, image=rgb)
-    ann.top_face = top_face.face_coords(depth, k, ann.points_array, group_points(ann.points_array, (224, 224),
-                                                                              ann.object_ids))
+    ann.top_face = top_face.face_coords(depth, k, ann.points_array, ann.image_size, ann.object_ids)
     return ann
 
 

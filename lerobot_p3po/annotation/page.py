@@ -345,7 +345,6 @@ def build_annotation(frame: Frame | dict[str, Frame], points: list[list[float]],
 
 def _top_faces(ann: Annotation, frames: dict[str, Frame]) -> list | None:
     """Each point's place on its object's top face, from its camera's depth (None without depth)."""
-    from lerobot_p3po.imaging import group_points
     from lerobot_p3po.top_face import face_coords
 
     if all(frames[c].depth is None for c in ann.camera_names):
@@ -356,9 +355,8 @@ def _top_faces(ann: Annotation, frames: dict[str, Frame]) -> list | None:
         f, sub = frames[camera], ann.for_camera(camera)
         if f.depth is None:
             continue
-        pts = sub.points_array
-        for i, c in zip(ann.indices_of(camera), face_coords(f.depth, f.intrinsics, pts, group_points(
-                pts, tuple(sub.image_size), sub.object_ids)), strict=True):
+        coords = face_coords(f.depth, f.intrinsics, sub.points_array, sub.image_size, sub.object_ids)
+        for i, c in zip(ann.indices_of(camera), coords, strict=True):
             out[i] = c
     return out if any(c is not None for c in out) else None
 
