@@ -4,7 +4,8 @@ Per episode: the first frame goes through semantic correspondence (annotation ->
 every later frame through the point tracker, one frame per step, as at deployment; an object the
 tracker has lost is looked for again by the correspondence (re-detection). Each frame's 2D points
 are lifted to 3D with depth and the camera intrinsics; points on a box's or cube's top face are put
-on the face measured from the depth, where it is seen whole (top_face.py).
+on the face measured from the depth, where it is seen whole, and on another flat top (a cylinder's,
+a prism's) centred on it (top_face.py).
 
 Several cameras (MultiCameraPipeline): one KeypointPipeline per camera of the annotation, each on its
 own stream (its frames, depth, intrinsics), and their points put back in annotation order.
@@ -69,9 +70,9 @@ class PipelineSettings:
     # Top faces: with depth, the points the annotation has on an object's top face (measured from the
     # annotated frame's depth, top_face.py) are put at the same places on the top face each episode's
     # first frame shows, turned as the correspondence found the object (within TOP_FACE_SHIFT of its
-    # guess), and on every later frame where that face is measured again with the same sides (not
-    # covered) near the tracker's points; such points take their 3D place on the face, not a depth
-    # reading at their pixel. Elsewhere the correspondence's and the tracker's points stand.
+    # guess; on a flat top that is no rectangle, the guess centred on it), and on every later frame
+    # where that face is measured again with the same sides (not covered) near the tracker's points;
+    # such points take their 3D place on the face, not a depth reading at their pixel. Elsewhere the correspondence's and the tracker's points stand.
     top_faces: bool = True
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
     options: dict = field(default_factory=dict)
@@ -192,10 +193,9 @@ class KeypointPipeline:
             found = place_group(depth, k, coords, pts[idx], shift, like=first)
             if found is None:
                 continue
-            face, turn = found
+            face, cam = found
             if first is None:
                 self._first_face[j] = face
-            cam = face.points(coords[:, :2], turn)
             pts[idx] = geometry.project(cam, k)
             on_face |= dict(zip(idx.tolist(), cam, strict=True))
         return on_face

@@ -6,13 +6,19 @@ turn about the vertical is a few pixels of height between two corners, and the p
 off by more than 15 degrees on a third of the xArm lift's first frames. Depth measures the turn
 instead: the support plane around the object (RANSAC), the flat region at the object's top height,
 and the smallest rectangle around that region in the plane (its turn to a fraction of a degree on
-the sim's first frames).
+the sim's first frames). A flat top of another outline (a disc, a hexagon) is measured as well, its
+centre and height; only its sides do not say how it is turned.
 
 An annotated point on a top face is kept as its place in that rectangle (each axis scaled to
 [-1, 1]: a corner is (+-1, +-1) on any rectangle); on a new frame the object's rectangle is measured
 again and the point put at the same place in it. Of the rectangle's four quarter turns, the one that
 puts the points nearest the correspondence's guess names the corners, so a cube's corners stay its
 corners whichever way it is turned, and a box's corners go to a cube's.
+
+On a flat top that is no rectangle the points keep the correspondence's layout, moved so that the
+place of the annotated face's centre lands on the measured centre: a new shape's points then stand
+on its top as exactly as a box's do (the policy trains on boxes' measured points, and met a
+cylinder's template-placed ones 1-2 px off).
 """
 
 from __future__ import annotations
@@ -44,6 +50,12 @@ class TopFace:
     half: np.ndarray  # (2,) half side lengths, metres, the long side's first
     normal: np.ndarray  # (3,) the support's normal, toward the camera
     support: float  # the support plane: the points p with p . normal == support
+    fill: float = 1.0  # the share of the rectangle the face's convex hull fills
+
+    @property
+    def rectangle(self) -> bool:
+        """Whether the face is a rectangle (a box's, a cube's), whose sides say how it is turned."""
+        return self.fill >= RECTANGLE
 
     @property
     def aspect(self) -> float:
@@ -59,6 +71,18 @@ class TopFace:
     def coords(self, px: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(N, 2) places of the pixels' points in the rectangle, each axis scaled to [-1, 1]."""
         return (self.ray_hit(px, k) - self.centre) @ self.axes.T / self.half
+
+    def centred(self, coords: np.ndarray, px: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """(N, 3) points of pixels `px` on the face's plane, moved so that their layout's centre is the
+        face's: the layout's centre is where the similarity (turn, scale, shift) that best maps the
+        points' annotated places `coords` ([s, t, aspect]) onto them puts the annotated face's centre."""
+        p = self.ray_hit(px, k)
+        w = coords[:, 0] + 1j * coords[:, 1] * coords[:, 2]  # the annotated places, in proportion
+        z = (p - self.centre) @ self.axes[0] + 1j * ((p - self.centre) @ self.axes[1])
+        wc, zc = w - w.mean(), z - z.mean()
+        scale = np.vdot(wc, zc) / max(float(np.vdot(wc, wc).real), 1e-12)  # z ~ scale * w + shift
+        shift = z.mean() - scale * w.mean()  # where the annotated centre (w = 0) lands
+        return p - shift.real * self.axes[0] - shift.imag * self.axes[1]
 
     def points(self, coords: np.ndarray, turn: int = 0) -> np.ndarray:
         """(N, 3) camera-frame points at the places `coords`, the rectangle turned by `turn` quarter turns."""
@@ -122,8 +146,8 @@ def _refit_plane(points: np.ndarray, normal: np.ndarray, offset: float):
 def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopFace | None = None) -> TopFace | None:
     """The top face holding pixel `seed_px` of z-depth map `depth` (metres), or None where there is
     none: no flat region standing MIN_HEIGHT_M above a support plane, one that leaves the window
-    (a table, a wall), is too small to measure, or is no rectangle (a disc, a hexagon: their sides
-    do not say how they are turned). `support`: a face measured on an earlier frame of the same view,
+    (a table, a wall), or is too small to measure. Discs and hexagons are measured too (their sides
+    do not say how they are turned: `rectangle` tells). `support`: a face measured on an earlier frame of the same view,
     whose support plane is refined instead of searched for afresh (ten times faster)."""
     from scipy import ndimage
 
@@ -161,21 +185,20 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopF
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(normal, e1)
     turn, c2, half, fill = _min_rectangle(np.stack([fp @ e1, fp @ e2], 1))
-    if fill < RECTANGLE:
-        return None
     along = np.cos(turn) * e1 + np.sin(turn) * e2
     across = np.cross(normal, along)
     if half[1] > half[0]:  # the long side first
         along, across, half = across, -along, half[::-1]
     level = float(np.median(fp @ normal))
-    return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal, offset)
+    return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal, offset, fill)
 
 
 def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size, object_ids=None) -> list:
     """The annotation side: for each point, its place on its object's top face and the face's aspect,
     [s, t, aspect], or None. The points are grouped into objects as the tracker groups them
     (imaging.group_points); a group's face is measured from each of its points in turn until one
-    holds every point of the group (within EDGE); groups whose points lie on no one face get None."""
+    holds every point of the group (within EDGE); groups whose points lie on no one rectangular face
+    get None (the places are read in a rectangle's frame)."""
     from lerobot_p3po.imaging import group_points
 
     out: list = [None] * len(points)
@@ -184,7 +207,7 @@ def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size
             continue
         for seed in idx:
             face = measure(depth, k, points[seed])
-            if face is None:
+            if face is None or not face.rectangle:
                 continue
             st = face.coords(points[idx], k)
             if np.all(np.abs(st) <= EDGE):
@@ -195,20 +218,27 @@ def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size
 
 
 def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.ndarray, max_shift: float,
-                like: TopFace | None = None) -> tuple[TopFace, int] | None:
+                like: TopFace | None = None) -> tuple[TopFace, np.ndarray] | None:
     """The episode side: the face of one group's points (`coords`: face_coords' [s, t, aspect]),
-    measured at the guess of its most interior point, and the quarter turn that puts the points
-    nearest `guess` (the correspondence's or the tracker's pixels); None when there is no face there
-    or the placed points lie further than `max_shift` pixels from the guess on average (another
-    object, an occluder). Where both the annotated face and this one are elongated, only the turns
-    that keep the long side long count (a box's quarter turn is another box). `like`: this episode's
-    face on an earlier frame; a face whose sides differ from its by more than SAME is not taken (a
-    hand covering part of it)."""
+    measured at the guess of its most interior point, and the points' (N, 3) places on it (camera
+    frame); None when there is no face there or the placed points lie further than `max_shift` pixels
+    from the guess on average (another object, an occluder). On a rectangle the points go to their
+    places in the quarter turn that puts them nearest `guess` (the correspondence's or the tracker's
+    pixels); where both the annotated face and this one are elongated, only the turns that keep the
+    long side long count (a box's quarter turn is another box). On another flat top the guess is
+    centred on it (TopFace.centred). `like`: this episode's face on an earlier frame; a face whose
+    sides differ from its by more than SAME, or that is a rectangle where that one was none or the other
+    way round, is not taken (a hand covering part of it)."""
     st = coords[:, :2]
     face = measure(depth, k, guess[np.argmin(np.abs(st).max(1))], like)
-    if face is None or (like is not None and np.any(np.abs(face.half - like.half) > SAME * like.half)):
+    if face is None or (like is not None and (face.rectangle != like.rectangle  # a hand cutting into a box's face
+                                              or np.any(np.abs(face.half - like.half) > SAME * like.half))):
         return None
-    turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
-    shift = [float(np.linalg.norm(face.place(st, k, t) - guess, axis=1).mean()) for t in turns]
+    if face.rectangle:
+        turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
+        options = [face.points(st, t) for t in turns]
+    else:
+        options = [face.centred(coords, guess, k)]
+    shift = [float(np.linalg.norm(geometry.project(p, k) - guess, axis=1).mean()) for p in options]
     best = int(np.argmin(shift))
-    return (face, turns[best]) if shift[best] <= max_shift else None
+    return (face, options[best]) if shift[best] <= max_shift else None

@@ -44,10 +44,18 @@ def test_a_turned_box_or_cube_is_measured_to_a_degree_and_a_few_millimetres(seed
         assert np.linalg.norm(corners - c, axis=1).min() < 1.0
 
 
-def test_round_faces_the_table_and_thin_air_have_no_face():
-    env = XarmLiftEnv(object="cylinder")
+@pytest.mark.parametrize("name", ["cylinder", "prism"])
+def test_a_disc_or_hexagon_is_a_flat_top_but_no_rectangle_and_the_table_and_thin_air_no_face(name):
+    env = XarmLiftEnv(object=name)
+    obs, _ = env.reset(seed=0)
     rgb, depth, k, gt = _reset(env, 0)
-    assert top_face.measure(depth, k, gt[0]) is None  # a disc: its sides do not say how it is turned
+    face = top_face.measure(depth, k, gt[0])
+    assert face is not None and not face.rectangle  # its sides do not say how it is turned
+    centre = obs["landmarks_3d"].reshape(-1, 3)[list(env.landmark_names).index("object_top_center")]
+    # its centre and height they do: within 5 mm (the near rim's wall, within FLAT_M of the top, pulls
+    # it toward the camera by 1-5 mm), within half a pixel in the image
+    assert np.linalg.norm(face.centre - centre) < 0.005 and abs((face.centre - centre) @ face.normal) < 0.001
+    assert np.linalg.norm(top_face.geometry.project(face.centre[None], k)[0] - gt[0]) < 0.5
     assert top_face.measure(depth, k, gt[0] + [0, 40]) is None  # the table in front of it
     assert top_face.measure(depth, k, np.array([-5.0, 10.0])) is None  # outside the image
 
@@ -88,6 +96,22 @@ def test_the_pipeline_puts_a_box_s_corners_on_a_turned_cube_s_corners(seed):
         frame = pipe(rgb, depth, k)
         err[on] = np.linalg.norm(frame.points_2d[:3] - gt[:3], axis=1).max()
     assert err[True] < 0.5 and err[False] > 3.0, err
+
+
+@pytest.mark.parametrize("name", ["cylinder", "prism"])
+def test_the_pipeline_centres_a_box_s_points_on_a_new_shape_s_flat_top(name):
+    """The box's template guesses a new shape's top centre a pixel or two off; the flat top measured
+    from the depth puts it within half a pixel (the corners keep the template's layout)."""
+    ann = _annotation(XarmLiftEnv(object="[cube,box]", object_yaw_range=45), 0)
+    env = XarmLiftEnv(object=name, object_yaw_range=90)
+    err = {True: [], False: []}
+    for seed in range(3000, 3006):
+        rgb, depth, k, gt = _reset(env, seed)
+        for on in (True, False):
+            pipe = KeypointPipeline(ann, PipelineSettings(top_faces=on))
+            pipe.reset()
+            err[on].append(np.linalg.norm(pipe(rgb, depth, k).points_2d[0] - gt[0]))
+    assert np.median(err[True]) < 0.7 and np.median(err[False]) > 2 * np.median(err[True]), err
 
 
 def test_a_resting_object_s_points_keep_their_place_on_its_face_frame_after_frame():
