@@ -72,7 +72,8 @@ class PipelineSettings:
     # first frame shows, turned as the correspondence found the object (within TOP_FACE_SHIFT of its
     # guess; on a flat top that is no rectangle, the guess centred on it), and on every later frame
     # where that face is measured again with the same sides (not covered) near the tracker's points;
-    # such points take their 3D place on the face, not a depth reading at their pixel. Elsewhere the correspondence's and the tracker's points stand.
+    # such points take their 3D place on the face, not a depth reading at their pixel. Elsewhere the
+    # correspondence's and the tracker's points stand.
     top_faces: bool = True
     # Options of the chosen backend per stage, e.g. {"correspondence": {"t": 50}} with dift.
     options: dict = field(default_factory=dict)
