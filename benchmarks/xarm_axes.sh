@@ -21,6 +21,8 @@ P3PO_STEPS=${P3PO_STEPS:-5000}
 ACT_STEPS=${ACT_STEPS:-12000}
 ACT_SAVE=${ACT_SAVE:-4000}
 METHODS=${METHODS:-p3po oracle}
+# P3-PO variants METHODS may name besides p3po: their lerobot-train flags (the same keypoints)
+declare -A VARIANT=([p3po_state]="--policy.use_state=true")
 TASKS=${TASKS:-lift place}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
@@ -81,6 +83,8 @@ for task in $TASKS; do
       rm -rf "$d/train_$m"
       if [ "$m" = oracle ]; then data=(--policy.keypoints_source=landmarks --dataset.repo_id="local/axes_${task}_oracle"
         --dataset.root="$d/oracle_data"); else data=(--dataset.repo_id="local/axes_${task}_kp" --dataset.root="$d/kp"); fi
+      read -r -a variant <<< "${VARIANT[$m]:-}"
+      data+=("${variant[@]}")
       echo "[axes] $task: training $m ($P3PO_STEPS steps)"
       $BIN/lerobot-train --policy.type=p3po --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false \
         --num_workers=0 --batch_size=64 --steps="$P3PO_STEPS" --save_freq="$P3PO_STEPS" --log_freq=500 \

@@ -14,7 +14,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from metaworld_table import cell, plot_success, wilson  # noqa: E402
 
-METHODS = {"p3po": "P3-PO 3D", "oracle": "ground-truth oracle", "act": "ACT (images)"}
+METHODS = {"p3po": "P3-PO 3D", "p3po_state": "P3-PO 3D + state", "oracle": "ground-truth oracle",
+           "act": "ACT (images)"}
+
+
+def condition(name: str) -> str | None:
+    """The condition of an evaluation folder `eval_<method>_<condition>` (method names hold `_` too)."""
+    for m in sorted(METHODS, key=len, reverse=True):
+        if name.startswith(f"eval_{m}_"):
+            return name[len(f"eval_{m}_"):]
+    return None
 
 
 def main() -> None:
@@ -27,7 +36,7 @@ def main() -> None:
         d = args.out / task
         if not d.is_dir():
             continue
-        conds = sorted({p.name.split("_", 2)[2] for p in d.glob("eval_*_*") if p.is_dir()})
+        conds = sorted({c for p in d.glob("eval_*_*") if p.is_dir() and (c := condition(p.name))})
         print(f"\n{task}\n| condition | " + " | ".join(METHODS.values()) + " |\n" + "|---" * (len(METHODS) + 1) + "|")
         for c in conds:
             cells = []
