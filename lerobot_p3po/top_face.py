@@ -146,9 +146,10 @@ def _refit_plane(points: np.ndarray, normal: np.ndarray, offset: float):
 def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopFace | None = None) -> TopFace | None:
     """The top face holding pixel `seed_px` of z-depth map `depth` (metres), or None where there is
     none: no flat region standing MIN_HEIGHT_M above a support plane, one that leaves the window
-    (a table, a wall), or is too small to measure. Discs and hexagons are measured too (their sides
-    do not say how they are turned: `rectangle` tells). `support`: a face measured on an earlier frame of the same view,
-    whose support plane is refined instead of searched for afresh (ten times faster)."""
+    (a table, a wall), or is too small to measure. Discs and hexagons are measured too (`rectangle`
+    tells: their sides do not say how they are turned). `support`: a face measured on an earlier
+    frame of the same view, whose support plane is refined instead of searched for afresh (ten times
+    faster)."""
     from scipy import ndimage
 
     d = depth[..., 0] if depth.ndim == 3 else depth

@@ -47,11 +47,10 @@ def test_a_turned_box_or_cube_is_measured_to_a_degree_and_a_few_millimetres(seed
 @pytest.mark.parametrize("name", ["cylinder", "prism"])
 def test_a_disc_or_hexagon_is_a_flat_top_but_no_rectangle_and_the_table_and_thin_air_no_face(name):
     env = XarmLiftEnv(object=name)
-    obs, _ = env.reset(seed=0)
     rgb, depth, k, gt = _reset(env, 0)
     face = top_face.measure(depth, k, gt[0])
     assert face is not None and not face.rectangle  # its sides do not say how it is turned
-    centre = obs["landmarks_3d"].reshape(-1, 3)[list(env.landmark_names).index("object_top_center")]
+    centre = env.landmarks_camera()[list(env.landmark_names).index("object_top_center")]
     # its centre and height they do: within 5 mm (the near rim's wall, within FLAT_M of the top, pulls
     # it toward the camera by 1-5 mm), within half a pixel in the image
     assert np.linalg.norm(face.centre - centre) < 0.005 and abs((face.centre - centre) @ face.normal) < 0.001
@@ -101,7 +100,7 @@ def test_the_pipeline_puts_a_box_s_corners_on_a_turned_cube_s_corners(seed):
 @pytest.mark.parametrize("name", ["cylinder", "prism"])
 def test_the_pipeline_centres_a_box_s_points_on_a_new_shape_s_flat_top(name):
     """The box's template guesses a new shape's top centre a pixel or two off; the flat top measured
-    from the depth puts it within half a pixel (the corners keep the template's layout)."""
+    from the depth puts it about half a pixel off (the corners keep the template's layout)."""
     ann = _annotation(XarmLiftEnv(object="[cube,box]", object_yaw_range=45), 0)
     env = XarmLiftEnv(object=name, object_yaw_range=90)
     err = {True: [], False: []}
