@@ -78,7 +78,8 @@ class TopFace:
         points' annotated places `coords` ([s, t, aspect]) onto them puts the annotated face's centre."""
         p = self.ray_hit(px, k)
         w = coords[:, 0] + 1j * coords[:, 1] * coords[:, 2]  # the annotated places, in proportion
-        z = (p - self.centre) @ self.axes[0] + 1j * ((p - self.centre) @ self.axes[1])
+        u, v = ((p - self.centre) @ self.axes.T).T  # the points' places in the face's plane, metres
+        z = u + 1j * v
         wc, zc = w - w.mean(), z - z.mean()
         scale = np.vdot(wc, zc) / max(float(np.vdot(wc, wc).real), 1e-12)  # z ~ scale * w + shift
         shift = z.mean() - scale * w.mean()  # where the annotated centre (w = 0) lands
@@ -92,10 +93,6 @@ class TopFace:
         (x, hx), (y, hy) = frames[turn % 4]
         c = np.asarray(coords, np.float64).reshape(-1, 2)
         return self.centre + c[:, :1] * hx * x + c[:, 1:] * hy * y
-
-    def place(self, coords: np.ndarray, k: np.ndarray, turn: int = 0) -> np.ndarray:
-        """(N, 2) pixels of the places `coords`, the rectangle turned by `turn` quarter turns."""
-        return geometry.project(self.points(coords, turn), k)
 
 
 def _support_plane(points: np.ndarray, rng: np.random.Generator, iters: int = 100):

@@ -4,7 +4,7 @@ pipeline placing an annotation's corners on it."""
 import numpy as np
 import pytest
 
-from lerobot_p3po import top_face
+from lerobot_p3po import geometry, top_face
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 from lerobot_p3po.sims.xarm.env import XarmLiftEnv
@@ -38,7 +38,7 @@ def test_a_turned_box_or_cube_is_measured_to_a_degree_and_a_few_millimetres(seed
     err = (_turn_in_table(face, env) - yaw + sym / 2) % sym - sym / 2
     assert abs(err) < 1.5, (shape.name, yaw, err)
     # each corner of the measured face projects within a pixel of the ground truth's nearest corner
-    corners = np.stack([face.place(np.array([[1.0, 1.0]]), k, t)[0] for t in range(4)])
+    corners = np.stack([geometry.project(face.points(np.array([[1.0, 1.0]]), t), k)[0] for t in range(4)])
     for name in ("object_top_corner_pp", "object_top_corner_mm"):
         c = gt[POINTS.index(name)]
         assert np.linalg.norm(corners - c, axis=1).min() < 1.0
@@ -54,7 +54,7 @@ def test_a_disc_or_hexagon_is_a_flat_top_but_no_rectangle_and_the_table_and_thin
     # its centre and height they do: within 5 mm (the near rim's wall, within FLAT_M of the top, pulls
     # it toward the camera by 1-5 mm), within half a pixel in the image
     assert np.linalg.norm(face.centre - centre) < 0.005 and abs((face.centre - centre) @ face.normal) < 0.001
-    assert np.linalg.norm(top_face.geometry.project(face.centre[None], k)[0] - gt[0]) < 0.5
+    assert np.linalg.norm(geometry.project(face.centre[None], k)[0] - gt[0]) < 0.5
     assert top_face.measure(depth, k, gt[0] + [0, 40]) is None  # the table in front of it
     assert top_face.measure(depth, k, np.array([-5.0, 10.0])) is None  # outside the image
 
