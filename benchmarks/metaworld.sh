@@ -65,7 +65,7 @@ for task in $TASKS; do
   fi
 done
 
-# Trainings (the policy's defaults; 5000 steps of batch 64 as on the xArm lift) and lerobot-eval
+# Trainings (the policy's defaults but the state: the p3po rows are the paper's points only; 5000 steps of batch 64 as on the xArm lift) and lerobot-eval
 # cells on 30 unseen seeds. Most important first: P3-PO 3D, then 2D on the stock env, the oracle;
 # p3po_2d_state (2D + --policy.use_state=true) and act (the image baseline) run when METHODS names them.
 P3PO_STEPS=${P3PO_STEPS:-5000}
@@ -100,10 +100,10 @@ for task in $TASKS; do
   for m in $METHODS; do
     case $m in
       p3po_3d)
-        has train && train "$d" p3po_3d --dataset.repo_id="local/mw_${task}_rgbd_kp" --dataset.root="$d/rgbd_kp"
+        has train && train "$d" p3po_3d --policy.use_state=false --dataset.repo_id="local/mw_${task}_rgbd_kp" --dataset.root="$d/rgbd_kp"
         has eval && evaluate "$d" "$task" p3po_3d --env.type=metaworld_rgbd ;;
       p3po_2d)
-        has train && train "$d" p3po_2d --dataset.repo_id="local/mw_${task}_stock_kp" --dataset.root="$d/stock_kp"
+        has train && train "$d" p3po_2d --policy.use_state=false --dataset.repo_id="local/mw_${task}_stock_kp" --dataset.root="$d/stock_kp"
         has eval && evaluate "$d" "$task" p3po_2d --env.type=metaworld ;;
       p3po_2d_state)  # the same 2D points plus the robot state: pixels cannot tell the hand's height
         has train && train "$d" p3po_2d_state --policy.use_state=true --dataset.repo_id="local/mw_${task}_stock_kp" \
@@ -112,7 +112,7 @@ for task in $TASKS; do
       oracle)
         if has train; then
           [ -d "$d/rgbd_oracle" ] || $PY benchmarks/make_oracle_dataset.py "$d/rgbd_kp" "$d/rgbd_oracle"
-          train "$d" oracle --policy.keypoints_source=landmarks --dataset.repo_id="local/mw_${task}_oracle" \
+          train "$d" oracle --policy.keypoints_source=landmarks --policy.use_state=false --dataset.repo_id="local/mw_${task}_oracle" \
             --dataset.root="$d/rgbd_oracle"
         fi
         has eval && evaluate "$d" "$task" oracle --env.type=metaworld_rgbd ;;

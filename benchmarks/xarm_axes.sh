@@ -21,8 +21,10 @@ P3PO_STEPS=${P3PO_STEPS:-5000}
 ACT_STEPS=${ACT_STEPS:-12000}
 ACT_SAVE=${ACT_SAVE:-4000}
 METHODS=${METHODS:-p3po oracle}
-# P3-PO variants METHODS may name besides p3po: their lerobot-train flags (the same keypoints)
-declare -A VARIANT=([p3po_state]="--policy.use_state=true")
+# P3-PO's rows and their lerobot-train flags (the same keypoints): p3po is the paper's points only,
+# p3po_state adds the robot state (the policy's default where the dataset has one).
+declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_state]="--policy.use_state=true"
+  [oracle]="--policy.use_state=false")
 TASKS=${TASKS:-lift place}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"

@@ -24,7 +24,7 @@ from pathlib import Path
 
 BIN = Path(sys.executable).parent
 # The demo's click: two cube corners and the centre of its top face, and a point on each finger
-# (the policy then sees where the gripper is, and how open, without proprioception, as in the paper).
+# (the points show where the gripper is and how open; the policy also reads the robot state, its default).
 # Points on surfaces only: a free-space point (gripper_center) has nothing to track or lift.
 DEFAULT_POINTS = "object_top_center,object_top_corner_pp,object_top_corner_mm,left_fingertip,right_fingertip"
 

@@ -12,6 +12,7 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors
+from lerobot.utils.constants import OBS_STATE
 from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
 from lerobot_p3po.policies.p3po.modeling_p3po import Linear, P3POPolicy, TemporalEnsembler
 from lerobot_p3po.policies.p3po.processor_p3po import make_p3po_pre_post_processors
@@ -35,6 +36,7 @@ def small_config(**kw) -> P3POConfig:
         "n_obs_steps": 4,
         "chunk_size": 3,
         "history_stride": 1,
+        "use_state": False,  # the points only (the paper's policy); tests of the state say so
         "input_features": {
             OBS_KEYPOINTS: PolicyFeature(FeatureType.STATE, (K * 3,)),
             "observation.state": PolicyFeature(FeatureType.STATE, (4,)),
@@ -64,11 +66,16 @@ def test_registered_and_found_by_lerobot():
     assert cfg.observation_delta_indices is None and cfg.action_delta_indices is None
     assert cfg.observation_offsets == [-3, -2, -1, 0]
     assert cfg.action_offsets == [-3, -2, -1, 0, 1, 2]
-    assert (
-        "observation.state" not in P3POPolicy(cfg).config.input_features
-    )  # proprioception is off by default
+    # The state is read where the inputs hold one (use_state=None, resolved and saved), or as told.
+    auto = small_config(use_state=None)
+    assert P3POConfig().use_state is None and P3POPolicy(auto).config.use_state is True
     with_state = P3POPolicy(small_config(use_state=True))
     assert with_state.point_features(torch.zeros(2, K * 3), torch.zeros(2, 4)).shape == (2, K * 3 + 4)
+    points_only = P3POPolicy(small_config(use_state=False))
+    assert "observation.state" not in points_only.config.input_features
+    assert points_only.point_features(torch.zeros(2, K * 3)).shape == (2, K * 3)
+    no_state = small_config(use_state=None, input_features={OBS_KEYPOINTS: PolicyFeature(FeatureType.STATE, (K * 3,))})
+    assert P3POPolicy(no_state).config.use_state is False
 
 
 def test_causal_masking():
@@ -383,7 +390,9 @@ def trained(tmp_path_factory):
 def test_lerobot_train_checkpoint_reloads(trained):
     tmp, ckpt, _ = trained
     cfg = json.loads((ckpt / "config.json").read_text())
-    assert cfg["type"] == "p3po" and set(cfg["input_features"]) == {OBS_KEYPOINTS}
+    # Trained with the defaults: the dataset's robot state is an input, saved as use_state=true.
+    assert cfg["type"] == "p3po" and set(cfg["input_features"]) == {OBS_KEYPOINTS, OBS_STATE}
+    assert cfg["use_state"] is True
     assert cfg["annotation"]["landmarks"] == LANDMARKS and "image_png_base64" in cfg["annotation"]
     assert cfg["pipeline"] == dataclasses.asdict(PipelineSettings())
     policy = P3POPolicy.from_pretrained(ckpt).eval()
@@ -394,23 +403,28 @@ def test_lerobot_train_checkpoint_reloads(trained):
     # Train/eval consistency: a dataset window through the preprocessor + model equals the same frames
     # fed one by one at deployment (keypoints arrive raw in both, the model normalises them).
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    history = [i / 15 for i in policy.config.observation_offsets]
     ds = LeRobotDataset(
         "local/xarm_lift_kp",
         root=tmp / "data",
-        delta_timestamps={OBS_KEYPOINTS: [i / 15 for i in policy.config.observation_offsets]},
+        delta_timestamps={OBS_KEYPOINTS: history, OBS_STATE: history},
     )
     item = ds[12 + 9]  # episode 1, frame 9: a full history inside the episode
     batch = pre({k: v[None] if isinstance(v, torch.Tensor) else v for k, v in item.items()})
-    assert torch.equal(batch[OBS_KEYPOINTS][0], item[OBS_KEYPOINTS])  # not normalised by the processor
+    for key in (OBS_KEYPOINTS, OBS_STATE):  # not normalised by the processor
+        assert torch.equal(batch[key][0], item[key])
     # The model predicts normalised actions; the chunk it hands out is in the data's units.
-    want = policy.model(policy.point_features(batch[OBS_KEYPOINTS]))[:, -1] * (policy.action_std + 1e-8)
-    want = want + policy.action_mean
+    x = policy.point_features(batch[OBS_KEYPOINTS], batch[OBS_STATE])
+    want = policy.model(x)[:, -1] * (policy.action_std + 1e-8) + policy.action_mean
     assert not torch.allclose(policy.action_std, torch.ones(A))  # the dataset's statistics, not defaults
+    assert not torch.allclose(policy.state_std, torch.ones(4))
     policy.reset()
     for t in range(10):
-        got = policy.predict_action_chunk({OBS_KEYPOINTS: ds.hf_dataset[12 + t][OBS_KEYPOINTS][None]})
+        row = ds.hf_dataset[12 + t]
+        got = policy.predict_action_chunk({OBS_KEYPOINTS: row[OBS_KEYPOINTS][None], OBS_STATE: row[OBS_STATE][None]})
     assert torch.allclose(got, want, atol=1e-5)
-    action = post(policy.select_action({OBS_KEYPOINTS: item[OBS_KEYPOINTS][-1:]}))
+    last = {key: item[key][-1:] for key in (OBS_KEYPOINTS, OBS_STATE)}
+    action = post(policy.select_action(last))
     assert action.shape == (1, A)
 
 
@@ -484,7 +498,7 @@ def test_make_policy_keeps_only_keypoints(tmp_path):
         image=np.zeros((64, 64, 3), np.uint8),
     )
     ds = make_keypoint_dataset(tmp_path / "d", ann, episodes=2, length=4)
-    cfg = P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1)
+    cfg = P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, use_state=False)
     policy = make_policy(cfg, ds_meta=ds.meta)
     assert set(policy.config.input_features) == {OBS_KEYPOINTS}
     assert policy.config.annotation["labels"] == list("abcd")
@@ -492,3 +506,7 @@ def test_make_policy_keeps_only_keypoints(tmp_path):
     pre, _ = make_p3po_pre_post_processors(policy.config, dataset_stats=ds.meta.stats)
     out = pre({OBS_KEYPOINTS: torch.ones(1, 12), "observation.state": torch.ones(1, 4)})
     assert torch.equal(out[OBS_KEYPOINTS], torch.ones(1, 12))
+    # By default the dataset's robot state is an input too (use_state resolved from the dataset).
+    auto = make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1), ds_meta=ds.meta)
+    assert auto.config.use_state is True
+    assert set(auto.config.input_features) == {OBS_KEYPOINTS, "observation.state"}

@@ -1,7 +1,8 @@
 """`--policy.type=p3po`: the point policy of P3-PO (paper §IV-B), defaults of the official code.
 
-The policy reads only the K annotated points, lifted to 3D and flattened (`observation.keypoints`,
-K*3 values in annotation order, over one camera or several), and optionally the robot state. On a
+The policy reads the K annotated points, lifted to 3D and flattened (`observation.keypoints`, K*3
+values in annotation order, over one camera or several), and the robot state where the dataset has
+one (`use_state`; the paper's policy reads the points only). On a
 `--depth=none` dataset the points are pixels (u, v, 0): the encoder then reads the 2 values of each
 point (`point_dim`), the graph holds pixel distances and the noise is in pixels. The annotation and the keypoint
 pipeline's settings travel in this config (config.json of every checkpoint), so that lerobot-eval
@@ -48,8 +49,10 @@ class P3POConfig(PreTrainedConfig):
     """Weights exp(-coeff * i) over the chunks predicting a step, i = 0 the oldest; null: run chunks."""
     representation: str = "points"
     """`points` (flattened 3D points) or `graph` (pairwise 3D distances in annotation order, §V-F)."""
-    use_state: bool = False
-    """Also feed observation.state (proprioception) to the encoder; off in the paper."""
+    use_state: bool | None = None
+    """Also feed observation.state (proprioception) to the encoder; None: when the dataset has one, set
+    when training starts and saved. Off in the paper; on, the xArm lift's points miss less of the hand
+    (in-domain 17 -> 27/30, RESULTS.md "P3-PO with the robot state"). false: the paper's points only."""
     keypoint_noise_m: float = 0.0
     """Training only: std (m) of a random offset per keypoint coordinate, shared by a sample's history; 0: off."""
     keypoint_noise_px: float = 0.0
@@ -205,6 +208,9 @@ class P3POConfig(PreTrainedConfig):
                 "lerobot-eval will need an annotation to find the points (re-run `lerobot-p3po propagate`)"
             )
         inputs = {OBS_KEYPOINTS: PolicyFeature(type=FeatureType.STATE, shape=(k3,))}
+        if self.use_state is None:
+            self.use_state = OBS_STATE in features
+            logger.info(f"p3po reads {OBS_STATE}: {self.use_state} (the dataset's; --policy.use_state= to choose)")
         if self.use_state:
             if OBS_STATE not in features:
                 raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
@@ -222,6 +228,8 @@ class P3POConfig(PreTrainedConfig):
         extra = set(self.input_features) - {OBS_KEYPOINTS, OBS_STATE}
         for key in extra:  # only the points (+ state) are inputs of this policy
             self.input_features.pop(key)
+        if self.use_state is None:  # not set from a dataset: the state when the inputs hold one
+            self.use_state = OBS_STATE in self.input_features
         if not self.use_state:
             self.input_features.pop(OBS_STATE, None)
         elif OBS_STATE not in self.input_features:
