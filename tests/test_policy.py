@@ -22,7 +22,7 @@ from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.errors import P3POError
 from lerobot_p3po.pipeline import PipelineSettings
 
-from helpers import A, BIN, K, LANDMARKS, landmark_annotation, make_keypoint_dataset, run_ok
+from helpers import A, BIN, K, LANDMARKS, landmark_annotation, make_keypoint_dataset, run, run_ok
 
 
 def small_config(**kw) -> P3POConfig:
@@ -307,6 +307,17 @@ def test_config_errors():
     policy = P3POPolicy(cfg)
     with pytest.raises(P3POError, match="trained on 4 keypoints"):
         policy.select_action({OBS_KEYPOINTS: torch.zeros(1, 15)})
+    # A policy that reads the state, handed none or another size of it.
+    with_state = P3POPolicy(small_config(use_state=True))
+    with pytest.raises(P3POError, match="reads a 4-D observation.state .* got none"):
+        with_state.select_action({OBS_KEYPOINTS: torch.zeros(1, K * 3)})
+    with pytest.raises(P3POError, match="got a 5-D one"):
+        with_state.select_action({OBS_KEYPOINTS: torch.zeros(1, K * 3), "observation.state": torch.zeros(1, 5)})
+    # lerobot-eval hands the env's action feature to a loaded config: another size is refused.
+    loaded = small_config()
+    loaded.output_features = {"action": PolicyFeature(FeatureType.ACTION, (A + 1,))}
+    with pytest.raises(P3POError, match=f"trained on {A}-D actions but this env or dataset has {A + 1}-D"):
+        P3POPolicy(loaded)
 
 
 def test_missing_depth_is_a_clear_error():
@@ -434,6 +445,18 @@ def test_finetune_on_other_k_is_refused(trained, tmp_path):
     cfg = P3POConfig.from_pretrained(ckpt)
     with pytest.raises(P3POError, match="keypoints but the dataset has 5"):
         cfg.set_dataset_feature_metadata({OBS_KEYPOINTS: {"dtype": "float32", "shape": [15]}})
+
+
+@pytest.mark.slow
+def test_lerobot_eval_refuses_the_wrist_yaw_action_for_a_4d_policy(trained):
+    tmp, ckpt, _ = trained
+    r = run([BIN / "lerobot-eval", f"--policy.path={ckpt}", "--env.type=xarm", "--env.control_yaw=true",
+             "--eval.n_episodes=1", "--policy.device=cpu", f"--output_dir={tmp / 'eval_yaw'}"], timeout=170)
+    assert r.returncode != 0
+    assert r.stderr.strip().splitlines()[-1].endswith(
+        "trained on 4-D actions but this env or dataset has 5-D ones: use the flags of its training data "
+        "(the xArm's --env.control_yaw=true gives 5-D)"
+    )
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import AdamWConfig
-from lerobot.utils.constants import OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_p3po.dataset.columns import INFO_ANNOTATION, INFO_PIPELINE
 from lerobot_p3po.dataset.columns import KEYPOINTS as OBS_KEYPOINTS
@@ -99,6 +99,8 @@ class P3POConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        # lerobot-eval replaces output_features with its env's: the checkpoint's, kept to compare (not saved).
+        self._trained_outputs = dict(self.output_features or {})
         if self.representation not in REPRESENTATIONS:
             raise P3POError(f"unknown --policy.representation={self.representation}: use points or graph")
         if any(mode != NormalizationMode.MEAN_STD for mode in self.normalization_mapping.values()):
@@ -221,6 +223,12 @@ class P3POConfig(PreTrainedConfig):
         self.validate_features()
 
     def validate_features(self) -> None:
+        trained, now = self._trained_outputs.get(ACTION), (self.output_features or {}).get(ACTION)
+        if trained is not None and now is not None and tuple(trained.shape) != tuple(now.shape):
+            raise P3POError(
+                f"the policy was trained on {trained.shape[0]}-D actions but this env or dataset has {now.shape[0]}-D "
+                "ones: use the flags of its training data (the xArm's --env.control_yaw=true gives 5-D)"
+            )
         if not self.input_features or OBS_KEYPOINTS not in self.input_features:
             raise P3POError(
                 f"p3po needs {OBS_KEYPOINTS} among its inputs: run `lerobot-p3po propagate` first"

@@ -230,6 +230,12 @@ class P3POPolicy(PreTrainedPolicy):
             d = (p[..., self._pair_i, :] - p[..., self._pair_j, :]).norm(dim=-1)
             x = d / self.kp_std[idx].mean().clamp(min=MIN_KEYPOINT_STD)
         if self.config.use_state:
+            if state is None or state.shape[-1] != self.state_dim:
+                got = "none" if state is None else f"a {state.shape[-1]}-D one"
+                raise P3POError(
+                    f"the policy reads a {self.state_dim}-D {OBS_STATE} (trained with it) but got {got}: use an env "
+                    "or data with the training data's state, or train with --policy.use_state=false"
+                )
             x = torch.cat([x, (state - self.state_mean) / (self.state_std + EPS)], dim=-1)
         return x
 
