@@ -67,7 +67,8 @@ done
 
 # Trainings (the policy's defaults, but the p3po and oracle rows read the points only, as the paper;
 # 5000 steps of batch 64 as on the xArm lift) and lerobot-eval cells on 30 unseen seeds. Most
-# important first: P3-PO 3D, then 2D on the stock env, the oracle; p3po_2d_state (2D + --policy.use_state=true) and act (the image baseline) run when METHODS names them.
+# important first: P3-PO 3D, then 2D on the stock env, the oracle; p3po_2d_state (2D +
+# --policy.use_state=true) and act (the image baseline) run when METHODS names them.
 P3PO_STEPS=${P3PO_STEPS:-5000}
 # ACT as on the xArm (benchmarks/baseline_flags.sh): 96 px RGB + state from the depth variant's camera
 # (the same expert episodes, recorded again without depth), ACT_STEPS steps, a checkpoint every ACT_SAVE.
