@@ -210,12 +210,9 @@ class P3POConfig(PreTrainedConfig):
                 "lerobot-eval will need an annotation to find the points (re-run `lerobot-p3po propagate`)"
             )
         inputs = {OBS_KEYPOINTS: PolicyFeature(type=FeatureType.STATE, shape=(k3,))}
-        if self.use_state is None:
-            self.use_state = OBS_STATE in features
-            logger.info(f"p3po reads {OBS_STATE}: {self.use_state} (the dataset's; --policy.use_state= to choose)")
-        if self.use_state:
-            if OBS_STATE not in features:
-                raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
+        if self.use_state and OBS_STATE not in features:
+            raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
+        if self.use_state is not False and OBS_STATE in features:  # None: validate_features resolves it
             inputs[OBS_STATE] = PolicyFeature(
                 type=FeatureType.STATE, shape=tuple(features[OBS_STATE]["shape"])
             )
@@ -236,8 +233,9 @@ class P3POConfig(PreTrainedConfig):
         extra = set(self.input_features) - {OBS_KEYPOINTS, OBS_STATE}
         for key in extra:  # only the points (+ state) are inputs of this policy
             self.input_features.pop(key)
-        if self.use_state is None:  # not set from a dataset: the state when the inputs hold one
+        if self.use_state is None:  # the default: the state when the inputs (the dataset's) hold one
             self.use_state = OBS_STATE in self.input_features
+            logger.info(f"p3po reads {OBS_STATE}: {self.use_state} (--policy.use_state= to choose)")
         if not self.use_state:
             self.input_features.pop(OBS_STATE, None)
         elif OBS_STATE not in self.input_features:
