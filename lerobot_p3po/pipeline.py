@@ -118,9 +118,9 @@ class KeypointPipeline:
                           and hasattr(self.correspondence, "last_scores"))
         self._frame = 0  # frames since reset()
         faces = annotation.top_face if s.top_faces and s.depth != "none" else None
-        # (tracker group indices, their places on the face) of every group lying on one top face
-        self._faces = [(idx, np.asarray([faces[i] for i in idx], np.float64)) for idx in (self.tracker.groups
-                       if faces else []) if len(idx) > 1 and all(faces[i] is not None for i in idx)]
+        # (tracker group, its point indices, their places on the face) of every group lying on one top face
+        self._faces = [(g, idx, np.asarray([faces[i] for i in idx], np.float64)) for g, idx in enumerate(
+                       self.tracker.groups if faces else []) if len(idx) > 1 and all(faces[i] is not None for i in idx)]
         self._first_face: list = [None] * len(self._faces)  # each face group's face on this episode's first frame
 
     @property
@@ -177,7 +177,7 @@ class KeypointPipeline:
         for g in due:
             self._restart(rgb, g, found, scores, pts, vis)
 
-    def _place_on_faces(self, pts: np.ndarray, depth: np.ndarray | None, intrinsics) -> dict:
+    def _place_on_faces(self, rgb: np.ndarray, pts: np.ndarray, depth: np.ndarray | None, intrinsics) -> dict:
         """Moves each top-face group's points onto its top face where it is measured (see
         PipelineSettings); returns {point index: its 3D place (camera frame)}."""
         from lerobot_p3po.top_face import place_group
@@ -187,7 +187,7 @@ class KeypointPipeline:
         k = np.asarray(intrinsics, np.float64).reshape(3, 3)
         shift = TOP_FACE_SHIFT * float(np.hypot(*depth.shape[:2]))
         on_face = {}
-        for j, (idx, coords) in enumerate(self._faces):
+        for j, (g, idx, coords) in enumerate(self._faces):
             first = self._first_face[j]
             if self._frame > 0 and first is None:  # not found on the first frame: the object's own points
                 continue
@@ -195,9 +195,12 @@ class KeypointPipeline:
             if found is None:
                 continue
             face, cam = found
-            if first is None:
+            uncovered = first is not None and face.uncovers(first)
+            if first is None or uncovered:  # the face this episode's later frames must match
                 self._first_face[j] = face
             pts[idx] = geometry.project(cam, k)
+            if uncovered and hasattr(self.tracker, "relocate"):  # it tracked the covered view's guess: restart
+                self.tracker.relocate(rgb, pts[idx], g)  # it on the whole face, as the first frame starts it
             on_face |= dict(zip(idx.tolist(), cam, strict=True))
         return on_face
 
@@ -216,7 +219,7 @@ class KeypointPipeline:
         if self._frame == 0:
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
-            on_face = self._place_on_faces(pts, depth, intrinsics)
+            on_face = self._place_on_faces(rgb, pts, depth, intrinsics)
             vis = np.asarray(self.tracker.init(rgb, pts), dtype=bool).reshape(-1)
             if self._redetect:
                 self._first_scores = list(self.correspondence.last_scores)
@@ -229,7 +232,7 @@ class KeypointPipeline:
                 if self._frame <= self.settings.settle_frames:
                     self._settle(rgb, pts, vis)
                 self._redetect_lost(rgb, pts, vis)
-            on_face = self._place_on_faces(pts, depth, intrinsics)
+            on_face = self._place_on_faces(rgb, pts, depth, intrinsics)
         self._frame += 1
         if s.depth == "none":  # 2D keypoints: (u, v, 0)
             return KeypointFrame(pts, np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1), vis)

@@ -40,6 +40,10 @@ RECTANGLE = 0.885  # a face is a rectangle when its hull fills this share of its
 # 0.94-0.99 on the sim's raw depth (0.90 on a thin face in float16 depth), discs 0.78-0.87, hexagons 0.76-0.84
 SQUARE = 0.87  # a face is elongated when its short side is less than this share of its long side
 SAME = 0.1  # on later frames a face is the episode's first one when each side is within this share of that one's
+# ... or it replaces that one when it is a rectangle whose hull is this much larger: the first frame saw
+# the face partly covered (the gripper in front of the cube at reset: a hull of 0.66 of the rectangle
+# it would have, taken for a disc, then its whole square refused as another kind of face)
+UNCOVERED = 1.25
 ANGLES = np.deg2rad(np.arange(0.0, 90.0, 0.5))  # the rectangle's turns searched
 
 
@@ -56,6 +60,15 @@ class TopFace:
     def rectangle(self) -> bool:
         """Whether the face is a rectangle (a box's, a cube's), whose sides say how it is turned."""
         return self.fill >= RECTANGLE
+
+    @property
+    def hull_area(self) -> float:
+        """The area of the face's convex hull (m^2)."""
+        return float(self.fill * 4.0 * self.half[0] * self.half[1])
+
+    def uncovers(self, earlier: TopFace) -> bool:
+        """Whether this face is `earlier` seen whole: a rectangle with a hull UNCOVERED times larger."""
+        return self.rectangle and self.hull_area > UNCOVERED * earlier.hull_area
 
     @property
     def aspect(self) -> float:
@@ -226,11 +239,15 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     long side long count (a box's quarter turn is another box). On another flat top the guess is
     centred on it (TopFace.centred). `like`: this episode's face on an earlier frame; a face whose
     sides differ from its by more than SAME, or that is a rectangle where that one was none or the other
-    way round, is not taken (a hand covering part of it)."""
+    way round, is not taken (a hand covering part of it), unless it uncovers that one (TopFace.uncovers:
+    then it is the episode's face from this frame on)."""
     st = coords[:, :2]
     face = measure(depth, k, guess[np.argmin(np.abs(st).max(1))], like)
-    if face is None or (like is not None and (face.rectangle != like.rectangle  # a hand cutting into a box's face
-                                              or np.any(np.abs(face.half - like.half) > SAME * like.half))):
+    if face is None:
+        return None
+    if like is not None and not face.uncovers(like) and (
+            face.rectangle != like.rectangle  # a hand cutting into a box's face
+            or np.any(np.abs(face.half - like.half) > SAME * like.half)):
         return None
     if face.rectangle:
         turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)

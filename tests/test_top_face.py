@@ -137,3 +137,28 @@ def test_a_resting_object_s_points_keep_their_place_on_its_face_frame_after_fram
         run_expert_episode(env, seed=11, max_steps=40, on_step=step)
         err[on] = float(np.median(errors))
     assert err[True] < 0.003 and err[False] > 2 * err[True], err
+
+
+def test_a_cube_the_gripper_covers_at_reset_takes_its_whole_face_once_uncovered():
+    """Seed 1010's reset frame shows the cube half behind the gripper: its face, measured partly,
+    passes for a disc and the points land ~4 px off. When the gripper moves away the whole square is
+    measured (TopFace.uncovers) and the points, and the tracker, go to it."""
+    from lerobot_p3po.sims.xarm.expert import run_expert_episode
+
+    env = XarmLiftEnv()
+    ann = _annotation(env, 0)
+    cols = [list(env.landmark_names).index(n) for n in POINTS[:3]]
+    pipe = KeypointPipeline(ann, PipelineSettings())
+    pipe.reset()
+    errors = []
+
+    def step(obs, action):
+        f = pipe(obs["pixels"], obs["depth"][..., 0], obs["camera_intrinsics"].reshape(3, 3))
+        gt = obs["landmarks_px"].reshape(-1, 2)[cols]
+        errors.append(np.linalg.norm(f.points_2d[:3] - gt, axis=1))
+
+    run_expert_episode(env, seed=1010, max_steps=60, on_step=step)
+    errors = np.array(errors)
+    assert errors[0, 0] > 3.0  # the covered view: the centre guessed off
+    assert np.median(errors[35:60]) < 0.5, errors[35:60]
+    assert pipe._first_face[0].rectangle  # the episode's face is the whole square from then on
