@@ -71,7 +71,8 @@ class PipelineSettings:
     # annotated frame's depth, top_face.py) are put at the same places on the top face each episode's
     # first frame shows, turned as the correspondence found the object (within TOP_FACE_SHIFT of its
     # guess; on a flat top that is no rectangle, the guess centred on it), and on every later frame
-    # where that face is measured again with the same sides (not covered) near the tracker's points;
+    # where that face is measured again with the same sides (not covered) near the tracker's points,
+    # or seen whole where the first frame saw it partly covered (it then becomes the episode's face);
     # such points take their 3D place on the face, not a depth reading at their pixel. Elsewhere the
     # correspondence's and the tracker's points stand.
     top_faces: bool = True
@@ -121,7 +122,8 @@ class KeypointPipeline:
         # (tracker group, its point indices, their places on the face) of every group lying on one top face
         self._faces = [(g, idx, np.asarray([faces[i] for i in idx], np.float64)) for g, idx in enumerate(
                        self.tracker.groups if faces else []) if len(idx) > 1 and all(faces[i] is not None for i in idx)]
-        self._first_face: list = [None] * len(self._faces)  # each face group's face on this episode's first frame
+        # each face group's face this episode: its first frame's, or a later one that uncovered it
+        self._episode_face: list = [None] * len(self._faces)
 
     @property
     def num_points(self) -> int:
@@ -130,7 +132,7 @@ class KeypointPipeline:
     def reset(self) -> None:
         self._frame = 0
         self.lifter.reset()
-        self._first_face = [None] * len(self._faces)
+        self._episode_face = [None] * len(self._faces)
 
     def _restart(self, rgb: np.ndarray, g: int, found: np.ndarray, scores: list, pts, vis) -> None:
         """Restarts object `g` where the correspondence found it, if it matches at least
@@ -188,7 +190,7 @@ class KeypointPipeline:
         shift = TOP_FACE_SHIFT * float(np.hypot(*depth.shape[:2]))
         on_face = {}
         for j, (g, idx, coords) in enumerate(self._faces):
-            first = self._first_face[j]
+            first = self._episode_face[j]
             if self._frame > 0 and first is None:  # not found on the first frame: the object's own points
                 continue
             found = place_group(depth, k, coords, pts[idx], shift, like=first)
@@ -197,7 +199,7 @@ class KeypointPipeline:
             face, cam = found
             uncovered = first is not None and face.uncovers(first)
             if first is None or uncovered:  # the face this episode's later frames must match
-                self._first_face[j] = face
+                self._episode_face[j] = face
             pts[idx] = geometry.project(cam, k)
             if uncovered and hasattr(self.tracker, "relocate"):  # it tracked the covered view's guess: restart
                 self.tracker.relocate(rgb, pts[idx], g)  # it on the whole face, as the first frame starts it

@@ -161,4 +161,4 @@ def test_a_cube_the_gripper_covers_at_reset_takes_its_whole_face_once_uncovered(
     errors = np.array(errors)
     assert errors[0, 0] > 3.0  # the covered view: the centre guessed off
     assert np.median(errors[35:60]) < 0.5, errors[35:60]
-    assert pipe._first_face[0].rectangle  # the episode's face is the whole square from then on
+    assert pipe._episode_face[0].rectangle  # the episode's face is the whole square from then on
