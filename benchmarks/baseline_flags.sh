@@ -7,7 +7,8 @@
 # evaluation), batch 32 in bf16 autocast (38 samples/s against 30 at batch 16; fp32 25).
 # ACT_AUG=1 adds LeRobot's own training-time image augmentation (--dataset.image_transforms.enable=true:
 # 3 of colour jitter x4, sharpness, and a small affine shift/rotation per frame), the usual remedy for a
-# backbone trained from scratch on 30 demonstrations.
+# backbone trained from scratch on 30 demonstrations; measured on the lift, it bought nothing in-domain
+# (20/30 at 15k against 19/30 without; RESULTS.md, twenty-second session) for ~3x the data time.
 flags() {
   case $1 in
     act|act_rgbd) echo --policy.type=act --policy.pretrained_backbone_weights=null --policy.dim_model=128 \
