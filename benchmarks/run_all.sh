@@ -77,6 +77,15 @@ $PY benchmarks/speed.py --p3po "$OUT/train_p3po/$CK" | tee "$OUT/speed.txt"
 train p3po_oracle "$P3PO_STEPS" "${P3PO[@]}" --policy.keypoints_source=landmarks \
   --dataset.repo_id=local/xarm_lift_oracle --dataset.root="$OUT/xarm_lift_oracle"
 $ST --n_episodes=30 --conditions $THREE,$REST --methods "p3po_oracle=$OUT/train_p3po_oracle/$CK"
+# The oracle's exact points never change their spacing over its 30 demonstrations (one cube size), so
+# a smaller cube is outside its data (issue 14, item 5). ORACLE_NOISE_M=m also trains it with a random
+# offset per point and sample (the policy's keypoint_noise_m) at the propagation's 3D error level.
+if [ -n "${ORACLE_NOISE_M:-}" ]; then
+  train p3po_oracle_noise "$P3PO_STEPS" "${P3PO[@]}" --policy.keypoints_source=landmarks \
+    --policy.keypoint_noise_m="$ORACLE_NOISE_M" --dataset.repo_id=local/xarm_lift_oracle --dataset.root="$OUT/xarm_lift_oracle"
+  $ST --n_episodes=30 --conditions ${ORACLE_NOISE_CONDITIONS:-$THREE,$REST} \
+    --methods "p3po_oracle_noise=$OUT/train_p3po_oracle_noise/$CK"
+fi
 if [ -n "${WITH_STATE:-}" ]; then
   train p3po_state "$P3PO_STEPS" "${P3PO[@]}" --policy.use_state=true "${KP[@]}"
   $ST --n_episodes=30 --conditions $THREE --methods "p3po_state=$OUT/train_p3po_state/$CK"

@@ -26,6 +26,8 @@ METHODS=${METHODS:-p3po oracle}
 declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_state]="--policy.use_state=true"
   [oracle]="--policy.use_state=false")
 TASKS=${TASKS:-lift place}
+# CONDITIONS=name,name runs only those cells (e.g. to split a task's cells over two processes).
+CONDITIONS=${CONDITIONS:-}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
 CK=checkpoints/last/pretrained_model
@@ -96,6 +98,7 @@ for task in $TASKS; do
     conds="CONDITIONS_$task[@]"
     for c in "${!conds}"; do
       name=${c%%|*}
+      [ -z "$CONDITIONS" ] || [[ ",$CONDITIONS," == *",$name,"* ]] || continue
       read -r -a extra <<< "${c#*|}"
       e="$d/eval_${m}_$name"
       [ -f "$e/eval_info.json" ] && continue
