@@ -22,11 +22,14 @@ ACT_STEPS=${ACT_STEPS:-12000}
 ACT_SAVE=${ACT_SAVE:-4000}
 METHODS=${METHODS:-p3po oracle}
 # P3-PO's rows and their lerobot-train flags (the same keypoints): p3po is the paper's points only,
-# p3po_state adds the robot state (the policy's default where the dataset has one).
+# p3po_state adds the robot state (the policy's default where the dataset has one); p3po_arm the state
+# without the gripper's opening (ARM_STATE: the hand's place, and its turn where the action has one).
 declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_state]="--policy.use_state=true"
   [oracle]="--policy.use_state=false")
+declare -A ARM_STATE=([lift]="[eef.x,eef.y,eef.z,wrist_yaw]" [place]="[eef.x,eef.y,eef.z]")
 TASKS=${TASKS:-lift place}
-# CONDITIONS=name,name runs only those cells (e.g. to split a task's cells over two processes).
+# CONDITIONS=name,name runs only those cells (e.g. a task's cells over two processes, OMP_NUM_THREADS=1 each;
+# CONDITIONS=none: the trainings only).
 CONDITIONS=${CONDITIONS:-}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
@@ -88,6 +91,7 @@ for task in $TASKS; do
       if [ "$m" = oracle ]; then data=(--policy.keypoints_source=landmarks --dataset.repo_id="local/axes_${task}_oracle"
         --dataset.root="$d/oracle_data"); else data=(--dataset.repo_id="local/axes_${task}_kp" --dataset.root="$d/kp"); fi
       read -r -a variant <<< "${VARIANT[$m]:-}"
+      [ "$m" != p3po_arm ] || variant=(--policy.use_state=true --policy.state_names="${ARM_STATE[$task]}")
       data+=("${variant[@]}")
       echo "[axes] $task: training $m ($P3PO_STEPS steps)"
       $BIN/lerobot-train --policy.type=p3po --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false \

@@ -66,7 +66,7 @@ def make_keypoint_dataset(
         },
         "observation.keypoints_2d": {"dtype": "float32", "shape": (K * 2,), "names": None},
         "observation.keypoints_visible": {"dtype": "float32", "shape": (K,), "names": None},
-        "observation.state": {"dtype": "float32", "shape": (4,), "names": None},
+        "observation.state": {"dtype": "float32", "shape": (4,), "names": ["eef.x", "eef.y", "eef.z", "gripper"]},
         "action": {"dtype": "float32", "shape": (A,), "names": None},
     }
     if camera:

@@ -368,6 +368,35 @@ def test_save_load_round_trip(tmp_path):
         assert torch.equal(policy.select_action({OBS_KEYPOINTS: f}), loaded.select_action({OBS_KEYPOINTS: f}))
 
 
+def test_state_names_pick_the_entries_the_encoder_reads(tmp_path):
+    """--policy.state_names: resolved to positions on the dataset's names at training, saved, and the
+    entries left out change nothing the policy computes."""
+    ann = Annotation(points=[[10.0, 10.0], [20, 20], [30, 30], [40, 40]], labels=list("abcd"),
+                     image_size=[64, 64], image=np.zeros((64, 64, 3), np.uint8))
+    ds = make_keypoint_dataset(tmp_path / "d", ann, episodes=2, length=4)
+    cfg = P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, state_names=["eef.x", "eef.y", "eef.z"])
+    policy = make_policy(cfg, ds_meta=ds.meta).eval()
+    assert policy.config.use_state is True and policy.config.state_index == [0, 1, 2]
+    mean = torch.as_tensor(np.asarray(ds.meta.stats["observation.state"]["mean"]), dtype=torch.float32)
+    torch.testing.assert_close(policy.state_mean, mean[:3])
+    kp, state = torch.randn(2, K * 3), torch.randn(2, 4)
+    other = state.clone()
+    other[:, 3] += 5.0  # the gripper, not named
+    x = policy.point_features(kp, state)
+    assert x.shape == (2, K * 3 + 3) and torch.equal(x, policy.point_features(kp, other))
+    moved = state.clone()
+    moved[:, 2] += 1.0
+    assert not torch.equal(x, policy.point_features(kp, moved))
+    # A deployed checkpoint reads the full state the env gives and picks the same entries.
+    policy.save_pretrained(tmp_path / "ck")
+    loaded = P3POPolicy.from_pretrained(tmp_path / "ck").eval()
+    assert loaded.config.state_index == [0, 1, 2]
+    torch.testing.assert_close(loaded.point_features(kp, other), x)
+    with pytest.raises(P3POError, match=r"has \['eef.x', 'eef.y', 'eef.z', 'gripper'\]"):
+        make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, state_names=["wrist"]),
+                    ds_meta=ds.meta)
+
+
 # ---- the real entry points on a tiny dataset ------------------------------------------------------
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):

@@ -53,6 +53,12 @@ class P3POConfig(PreTrainedConfig):
     """Also feed observation.state (proprioception) to the encoder; None: when the dataset has one, set
     when training starts and saved. Off in the paper; on, the xArm lift's points miss less of the hand
     (in-domain 17 -> 27/30, RESULTS.md "P3-PO with the robot state"). false: the paper's points only."""
+    state_names: list[str] | None = None
+    """The entries of observation.state the encoder reads, by the dataset's names (meta/info.json), e.g.
+    '[eef.x,eef.y,eef.z]'; None: all of them. A gripper's opening is the held object's width, so a new
+    object of another width is a state the policy never saw (RESULTS.md, twenty-third session)."""
+    state_index: list[int] | None = None
+    """Where state_names sit in observation.state: set when training starts and saved (do not pass)."""
     keypoint_noise_m: float = 0.0
     """Training only: std (m) of a random offset per keypoint coordinate, shared by a sample's history; 0: off."""
     keypoint_noise_px: float = 0.0
@@ -212,6 +218,8 @@ class P3POConfig(PreTrainedConfig):
         inputs = {OBS_KEYPOINTS: PolicyFeature(type=FeatureType.STATE, shape=(k3,))}
         if self.use_state and OBS_STATE not in features:
             raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
+        if self.state_names is not None and OBS_STATE in features and self.use_state is not False:
+            self.state_index = state_index_of(self.state_names, features[OBS_STATE])
         if self.use_state is not False and OBS_STATE in features:  # None: validate_features resolves it
             inputs[OBS_STATE] = PolicyFeature(
                 type=FeatureType.STATE, shape=tuple(features[OBS_STATE]["shape"])
@@ -251,6 +259,13 @@ class P3POConfig(PreTrainedConfig):
         if self.representation == "graph" and k3 // 3 < 2:
             raise P3POError("--policy.representation=graph needs at least 2 keypoints")
 
+    @property
+    def state_dim(self) -> int:
+        """State values the encoder reads (0 without the state)."""
+        if not self.use_state:
+            return 0
+        return len(self.state_index) if self.state_index is not None else self.input_features[OBS_STATE].shape[0]
+
     # ---- LeRobot hooks -----------------------------------------------------------------------
     # The policy reads its history and action chunks itself from memory (lerobot_p3po.dataset.training):
     # LeRobot hands it one row per sample.
@@ -275,3 +290,18 @@ class P3POConfig(PreTrainedConfig):
 
     def get_scheduler_preset(self) -> None:
         return None
+
+
+def state_index_of(names: list[str], feature: dict) -> list[int]:
+    """--policy.state_names -> their positions in the dataset's observation.state (its `names`)."""
+    have = feature.get("names")
+    if isinstance(have, dict):  # some datasets nest them: {"motors": [...]}
+        have = next(iter(have.values()), None)
+    if not have:
+        raise P3POError(f"--policy.state_names needs the dataset's {OBS_STATE} names, and it has none: "
+                        "leave state_names out (every entry) or turn the state off")
+    missing = [n for n in names if n not in have]
+    if missing or not names:
+        raise P3POError(f"--policy.state_names={names}: the dataset's {OBS_STATE} has {list(have)}; "
+                        "name entries among them")
+    return [list(have).index(n) for n in names]

@@ -179,7 +179,9 @@ class P3POPolicy(PreTrainedPolicy):
         config.check_noise()
         self.config = config
         k3 = config.input_features[OBS_KEYPOINTS].shape[0]
-        self.state_dim = config.input_features[OBS_STATE].shape[0] if config.use_state else 0
+        self.state_dim = config.state_dim
+        # The state entries read (config.state_names); all of them where none were named.
+        self._state_idx = None if config.state_index is None else torch.tensor(config.state_index)
         k = k3 // 3
         # The values of each point the model reads: all 3, or (u, v) of 2D points (their z is always 0).
         coord_idx = torch.tensor([3 * i + c for i in range(k) for c in range(config.coords)])
@@ -196,7 +198,10 @@ class P3POPolicy(PreTrainedPolicy):
             stats = (dataset_stats or {}).get(key)
             if stats is not None and dim:
                 for stat in ("mean", "std"):
-                    value = torch.as_tensor(np.asarray(stats[stat]), dtype=torch.float32).reshape(dim)
+                    value = torch.as_tensor(np.asarray(stats[stat]), dtype=torch.float32).reshape(-1)
+                    if key == OBS_STATE and self._state_idx is not None:
+                        value = value[self._state_idx]
+                    value = value.reshape(dim)
                     getattr(self, f"{name}_{stat}").copy_(value)
         self._pair_i, self._pair_j = torch.triu_indices(k, k, offset=1)
         self.frames = None  # training: every frame's keypoints/actions in memory
@@ -230,12 +235,15 @@ class P3POPolicy(PreTrainedPolicy):
             d = (p[..., self._pair_i, :] - p[..., self._pair_j, :]).norm(dim=-1)
             x = d / self.kp_std[idx].mean().clamp(min=MIN_KEYPOINT_STD)
         if self.config.use_state:
-            if state is None or state.shape[-1] != self.state_dim:
+            full = self.config.input_features[OBS_STATE].shape[0]
+            if state is None or state.shape[-1] != full:
                 got = "none" if state is None else f"a {state.shape[-1]}-D one"
                 raise P3POError(
-                    f"the policy reads a {self.state_dim}-D {OBS_STATE} (trained with it) but got {got}: use an env "
+                    f"the policy reads a {full}-D {OBS_STATE} (trained with it) but got {got}: use an env "
                     "or data with the training data's state, or train with --policy.use_state=false"
                 )
+            if self._state_idx is not None:
+                state = state[..., self._state_idx.to(state.device)]
             x = torch.cat([x, (state - self.state_mean) / (self.state_std + EPS)], dim=-1)
         return x
 
