@@ -392,6 +392,8 @@ def test_state_names_pick_the_entries_the_encoder_reads(tmp_path):
     loaded = P3POPolicy.from_pretrained(tmp_path / "ck").eval()
     assert loaded.config.state_index == [0, 1, 2]
     torch.testing.assert_close(loaded.point_features(kp, other), x)
+    with pytest.raises(P3POError, match="drop one of the two"):
+        P3POConfig(use_state=False, state_names=["eef.x"])
     with pytest.raises(P3POError, match=r"has \['eef.x', 'eef.y', 'eef.z', 'gripper'\]"):
         make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, state_names=["wrist"]),
                     ds_meta=ds.meta)

@@ -116,6 +116,9 @@ class P3POConfig(PreTrainedConfig):
             raise P3POError(f"--policy.keypoint_noise_m={self.keypoint_noise_m} must be >= 0 (metres; 0: off)")
         if self.keypoint_noise_px < 0:
             raise P3POError(f"--policy.keypoint_noise_px={self.keypoint_noise_px} must be >= 0 (pixels; 0: off)")
+        if self.state_names is not None and self.use_state is False:
+            raise P3POError("--policy.state_names picks entries of the state, which --policy.use_state=false "
+                            "turns off: drop one of the two")
         if self.point_dim not in (None, 2, 3):
             raise P3POError(f"--policy.point_dim={self.point_dim}: use 3 (3D points), 2 (pixels) or null (the data's)")
         if self.keypoints_source not in KEYPOINT_SOURCES:
