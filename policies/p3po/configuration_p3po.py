@@ -221,7 +221,7 @@ class P3POConfig(PreTrainedConfig):
         inputs = {OBS_KEYPOINTS: PolicyFeature(type=FeatureType.STATE, shape=(k3,))}
         if self.use_state and OBS_STATE not in features:
             raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
-        if self.state_names is not None and OBS_STATE in features and self.use_state is not False:
+        if self.state_names is not None and OBS_STATE in features:  # (use_state=false with names is refused)
             self.state_index = state_index_of(self.state_names, features[OBS_STATE])
         if self.use_state is not False and OBS_STATE in features:  # None: validate_features resolves it
             inputs[OBS_STATE] = PolicyFeature(
@@ -303,8 +303,8 @@ def state_index_of(names: list[str], feature: dict) -> list[int]:
     if not have:
         raise P3POError(f"--policy.state_names needs the dataset's {OBS_STATE} names, and it has none: "
                         "leave state_names out (every entry) or turn the state off")
-    missing = [n for n in names if n not in have]
-    if missing or not names:
-        raise P3POError(f"--policy.state_names={names}: the dataset's {OBS_STATE} has {list(have)}; "
+    have = list(have)
+    if not names or any(n not in have for n in names):
+        raise P3POError(f"--policy.state_names={names}: the dataset's {OBS_STATE} has {have}; "
                         "name entries among them")
-    return [list(have).index(n) for n in names]
+    return [have.index(n) for n in names]

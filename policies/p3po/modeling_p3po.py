@@ -181,7 +181,8 @@ class P3POPolicy(PreTrainedPolicy):
         k3 = config.input_features[OBS_KEYPOINTS].shape[0]
         self.state_dim = config.state_dim
         # The state entries read (config.state_names); all of them where none were named.
-        self._state_idx = None if config.state_index is None else torch.tensor(config.state_index)
+        state_idx = None if config.state_index is None else torch.tensor(config.state_index)
+        self.register_buffer("_state_idx", state_idx, persistent=False)  # moves with the model, not saved
         k = k3 // 3
         # The values of each point the model reads: all 3, or (u, v) of 2D points (their z is always 0).
         coord_idx = torch.tensor([3 * i + c for i in range(k) for c in range(config.coords)])
@@ -243,7 +244,7 @@ class P3POPolicy(PreTrainedPolicy):
                     "or data with the training data's state, or train with --policy.use_state=false"
                 )
             if self._state_idx is not None:
-                state = state[..., self._state_idx.to(state.device)]
+                state = state[..., self._state_idx]
             x = torch.cat([x, (state - self.state_mean) / (self.state_std + EPS)], dim=-1)
         return x
 
