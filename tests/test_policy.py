@@ -397,6 +397,9 @@ def test_state_names_pick_the_entries_the_encoder_reads(tmp_path):
     with pytest.raises(P3POError, match=r"has \['eef.x', 'eef.y', 'eef.z', 'gripper'\]"):
         make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, state_names=["wrist"]),
                     ds_meta=ds.meta)
+    no_state = {k: v for k, v in ds.meta.features.items() if k != "observation.state"}
+    with pytest.raises(P3POError, match="which this dataset lacks"):
+        P3POConfig(state_names=["eef.x"]).set_dataset_feature_metadata(no_state)
 
 
 # ---- the real entry points on a tiny dataset ------------------------------------------------------
