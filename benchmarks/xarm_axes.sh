@@ -5,8 +5,8 @@
 # with the wrist-yaw action; evaluated in-domain, on each new shape, turned up to +-90, and on a new
 # shape with a new colour and 2 distractors. Place: 30 demonstrations with the cube and the default
 # target; evaluated in-domain, with a new object shape, a new target colour and size, 2 distractors.
-# One annotation per task (the ground truth of episode 0, frame 0); P3-PO (3D, the policy's
-# defaults), the landmark oracle and ACT (METHODS=act: the converged image baseline of
+# One annotation per task (the ground truth of episode 0, frame 0); P3-PO (3D; METHODS names the
+# rows below), the landmark oracle and ACT (METHODS=act: the converged image baseline of
 # benchmarks/image_baselines.sh, on the same demonstrations re-rendered at 96 px without depth,
 # ACT_STEPS steps, a checkpoint every ACT_SAVE); 30 lerobot-eval episodes per cell (seeds from 2000).
 set -euo pipefail
@@ -20,13 +20,12 @@ P3PO_STEPS=${P3PO_STEPS:-5000}
 # The lift's ACT plateaued after ~10k steps (ninth session: 8/10 at 10k, 7/10 at 15k and 20k).
 ACT_STEPS=${ACT_STEPS:-12000}
 ACT_SAVE=${ACT_SAVE:-4000}
-METHODS=${METHODS:-p3po oracle}
+METHODS=${METHODS:-p3po_arm oracle}
 # P3-PO's rows and their lerobot-train flags (the same keypoints): p3po is the paper's points only,
-# p3po_state adds the robot state (the policy's default where the dataset has one); p3po_arm the state
-# without the gripper's opening (ARM_STATE: the hand's place, and its turn where the action has one).
-declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_state]="--policy.use_state=true"
-  [oracle]="--policy.use_state=false")
-declare -A ARM_STATE=([lift]="[eef.x,eef.y,eef.z,wrist_yaw]" [place]="[eef.x,eef.y,eef.z]")
+# p3po_arm the policy's defaults (the points and the robot state without the gripper's opening: the hand's
+# place, and its turn where the action has one); p3po_state the whole state (FULL_STATE, with the gripper).
+declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false")
+declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
 # CONDITIONS=name,name runs only those cells (e.g. a task's cells over two processes, OMP_NUM_THREADS=1 each;
 # CONDITIONS=none: the trainings only).
@@ -91,7 +90,7 @@ for task in $TASKS; do
       if [ "$m" = oracle ]; then data=(--policy.keypoints_source=landmarks --dataset.repo_id="local/axes_${task}_oracle"
         --dataset.root="$d/oracle_data"); else data=(--dataset.repo_id="local/axes_${task}_kp" --dataset.root="$d/kp"); fi
       read -r -a variant <<< "${VARIANT[$m]:-}"
-      [ "$m" != p3po_arm ] || variant=(--policy.use_state=true --policy.state_names="${ARM_STATE[$task]}")
+      [ "$m" != p3po_state ] || variant=(--policy.state_names="${FULL_STATE[$task]}")
       data+=("${variant[@]}")
       echo "[axes] $task: training $m ($P3PO_STEPS steps)"
       $BIN/lerobot-train --policy.type=p3po --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false \

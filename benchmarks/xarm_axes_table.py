@@ -14,8 +14,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from metaworld_table import cell, plot_success, wilson  # noqa: E402
 
-METHODS = {"p3po": "P3-PO 3D", "p3po_state": "P3-PO 3D + state", "oracle": "ground-truth oracle",
-           "act": "ACT (images)"}
+METHODS = {"p3po": "P3-PO 3D, points only", "p3po_arm": "P3-PO 3D, defaults (+ state, no gripper)",
+           "p3po_state": "P3-PO 3D + whole state", "oracle": "ground-truth oracle", "act": "ACT (images)"}
 
 
 def condition(name: str) -> str | None:

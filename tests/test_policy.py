@@ -397,6 +397,14 @@ def test_state_names_pick_the_entries_the_encoder_reads(tmp_path):
     with pytest.raises(P3POError, match=r"has \['eef.x', 'eef.y', 'eef.z', 'gripper'\]"):
         make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, state_names=["wrist"]),
                     ds_meta=ds.meta)
+    # The default: every entry but the gripper's opening (named), all of them where none is a gripper's.
+    default = make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1), ds_meta=ds.meta)
+    assert default.config.state_names == ["eef.x", "eef.y", "eef.z"] and default.config.state_index == [0, 1, 2]
+    arm_only = dict(ds.meta.features)
+    arm_only["observation.state"] = {**arm_only["observation.state"], "names": ["j1", "j2", "j3", "j4"]}
+    cfg = P3POConfig()
+    cfg.set_dataset_feature_metadata(arm_only)
+    assert cfg.use_state is True and cfg.state_names is None and cfg.state_dim == 4
     no_state = {k: v for k, v in ds.meta.features.items() if k != "observation.state"}
     with pytest.raises(P3POError, match="which this dataset lacks"):
         P3POConfig(state_names=["eef.x"]).set_dataset_feature_metadata(no_state)
@@ -462,7 +470,8 @@ def test_lerobot_train_checkpoint_reloads(trained):
     x = policy.point_features(batch[OBS_KEYPOINTS], batch[OBS_STATE])
     want = policy.model(x)[:, -1] * (policy.action_std + 1e-8) + policy.action_mean
     assert not torch.allclose(policy.action_std, torch.ones(A))  # the dataset's statistics, not defaults
-    assert not torch.allclose(policy.state_std, torch.ones(4))
+    assert policy.config.state_names == ["eef.x", "eef.y", "eef.z"]  # the default: not the gripper
+    assert not torch.allclose(policy.state_std, torch.ones(3))
     policy.reset()
     for t in range(10):
         row = ds.hf_dataset[12 + t]

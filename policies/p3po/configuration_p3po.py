@@ -55,8 +55,10 @@ class P3POConfig(PreTrainedConfig):
     (in-domain 17 -> 27/30, RESULTS.md "P3-PO with the robot state"). false: the paper's points only."""
     state_names: list[str] | None = None
     """The entries of observation.state the encoder reads, by the dataset's names (meta/info.json), e.g.
-    '[eef.x,eef.y,eef.z]'; None: all of them. A gripper's opening is the held object's width, so a new
-    object of another width is a state the policy never saw (RESULTS.md, twenty-third session)."""
+    '[eef.x,eef.y,eef.z,gripper]'; None: every entry but the gripper's (GRIPPER_WORDS in its name), all of
+    them where the dataset names none. A closed gripper's opening is the held object's width, so an object of
+    another width is a state the policy never saw: with it the xArm place task's new object fell from 24 to
+    0 of 30 (RESULTS.md, twenty-third and twenty-fourth sessions). Set when training starts and saved."""
     state_index: list[int] | None = None
     """Where state_names sit in observation.state: set when training starts and saved (do not pass)."""
     keypoint_noise_m: float = 0.0
@@ -226,6 +228,12 @@ class P3POConfig(PreTrainedConfig):
                 raise P3POError(f"--policy.state_names picks entries of {OBS_STATE}, which this dataset lacks: "
                                 "leave state_names out")
             self.state_index = state_index_of(self.state_names, features[OBS_STATE])
+        elif self.use_state is not False and OBS_STATE in features:
+            self.state_names = default_state_names(features[OBS_STATE])
+            if self.state_names is not None:
+                self.state_index = state_index_of(self.state_names, features[OBS_STATE])
+                logger.info(f"p3po reads {OBS_STATE} entries {self.state_names}, not the gripper's "
+                            "(--policy.state_names= to choose)")
         if self.use_state is not False and OBS_STATE in features:  # None: validate_features resolves it
             inputs[OBS_STATE] = PolicyFeature(
                 type=FeatureType.STATE, shape=tuple(features[OBS_STATE]["shape"])
@@ -298,15 +306,34 @@ class P3POConfig(PreTrainedConfig):
         return None
 
 
-def state_index_of(names: list[str], feature: dict) -> list[int]:
-    """--policy.state_names -> their positions in the dataset's observation.state (its `names`)."""
+# An observation.state entry whose name holds one of these is a gripper's opening (xArm `gripper`,
+# MetaWorld `gripper_distance`, SO-101 `gripper.pos`): the default state leaves it out.
+GRIPPER_WORDS = ("gripper", "finger")
+
+
+def state_names_of(feature: dict) -> list[str] | None:
+    """The dataset's names of its observation.state entries, or None."""
     have = feature.get("names")
     if isinstance(have, dict):  # some datasets nest them: {"motors": [...]}
         have = next(iter(have.values()), None)
+    return list(have) if have else None
+
+
+def default_state_names(feature: dict) -> list[str] | None:
+    """The entries the default reads: all but the gripper's; None (all) where nothing is left out."""
+    have = state_names_of(feature)
+    if not have:
+        return None
+    keep = [n for n in have if not any(w in str(n).lower() for w in GRIPPER_WORDS)]
+    return keep if keep and len(keep) < len(have) else None
+
+
+def state_index_of(names: list[str], feature: dict) -> list[int]:
+    """--policy.state_names -> their positions in the dataset's observation.state (its `names`)."""
+    have = state_names_of(feature)
     if not have:
         raise P3POError(f"--policy.state_names needs the dataset's {OBS_STATE} names, and it has none: "
                         "leave state_names out (every entry) or turn the state off")
-    have = list(have)
     if not names or any(n not in have for n in names):
         raise P3POError(f"--policy.state_names={names}: the dataset's {OBS_STATE} has {have}; "
                         "name entries among them")
