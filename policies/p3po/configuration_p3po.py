@@ -320,7 +320,8 @@ def state_names_of(feature: dict) -> list[str] | None:
 
 
 def default_state_names(feature: dict) -> list[str] | None:
-    """The entries the default reads: all but the gripper's; None (all) where nothing is left out."""
+    """The entries the default reads: all but the gripper's; None (all of them) where no entry is named a
+    gripper's, or every one is."""
     have = state_names_of(feature)
     if not have:
         return None
