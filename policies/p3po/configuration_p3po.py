@@ -2,7 +2,7 @@
 
 The policy reads the K annotated points, lifted to 3D and flattened (`observation.keypoints`, K*3
 values in annotation order, over one camera or several), and the robot state where the dataset has
-one (`use_state`; the paper's policy reads the points only). On a
+one, less the gripper's opening (`use_state`, `state_names`; the paper's policy reads the points only). On a
 `--depth=none` dataset the points are pixels (u, v, 0): the encoder then reads the 2 values of each
 point (`point_dim`), the graph holds pixel distances and the noise is in pixels. The annotation and the keypoint
 pipeline's settings travel in this config (config.json of every checkpoint), so that lerobot-eval
