@@ -223,17 +223,16 @@ class P3POConfig(PreTrainedConfig):
         inputs = {OBS_KEYPOINTS: PolicyFeature(type=FeatureType.STATE, shape=(k3,))}
         if self.use_state and OBS_STATE not in features:
             raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
+        if self.state_names is None and self.use_state is not False and OBS_STATE in features:
+            self.state_names = default_state_names(features[OBS_STATE])
+            if self.state_names is not None:
+                logger.info(f"p3po reads {OBS_STATE} entries {self.state_names}, not the gripper's "
+                            "(--policy.state_names= to choose)")
         if self.state_names is not None:  # (use_state=false with names is refused)
             if OBS_STATE not in features:
                 raise P3POError(f"--policy.state_names picks entries of {OBS_STATE}, which this dataset lacks: "
                                 "leave state_names out")
             self.state_index = state_index_of(self.state_names, features[OBS_STATE])
-        elif self.use_state is not False and OBS_STATE in features:
-            self.state_names = default_state_names(features[OBS_STATE])
-            if self.state_names is not None:
-                self.state_index = state_index_of(self.state_names, features[OBS_STATE])
-                logger.info(f"p3po reads {OBS_STATE} entries {self.state_names}, not the gripper's "
-                            "(--policy.state_names= to choose)")
         if self.use_state is not False and OBS_STATE in features:  # None: validate_features resolves it
             inputs[OBS_STATE] = PolicyFeature(
                 type=FeatureType.STATE, shape=tuple(features[OBS_STATE]["shape"])
