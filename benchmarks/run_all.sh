@@ -52,7 +52,8 @@ train_for() {  # name, minutes, extra flags...: as many steps as fit (a checkpoi
 P3PO_STEPS=${P3PO_STEPS:-5000}  # ~12.5 min at the ~6.7 steps/s lerobot-train logs here (batch 64)
 KP=(--dataset.repo_id=local/xarm_lift_kp --dataset.root="$OUT/xarm_lift_kp")
 # The policy's defaults are the benchmark's settings (a 3 s history: RESULTS.md, "History span"), but
-# for the robot state: the p3po rows are the paper's points only (p3po_state, WITH_STATE=1, adds it).
+# for the robot state: the p3po rows are the paper's points only (p3po_state, WITH_STATE=1, adds the
+# default state: without the gripper's opening since the twenty-fourth session; xarm_axes.sh's p3po_state is the whole state).
 P3PO=(--policy.type=p3po --policy.use_state=false)
 
 # 4. Each method is trained, then evaluated (most important first, so a cut-short run still has the
