@@ -405,6 +405,15 @@ def test_state_names_pick_the_entries_the_encoder_reads(tmp_path):
     cfg = P3POConfig()
     cfg.set_dataset_feature_metadata(arm_only)
     assert cfg.use_state is True and cfg.state_names is None and cfg.state_dim == 4
+    # Fine-tuning a checkpoint saved before state_names existed (null there; lerobot-train's --policy.path
+    # sets pretrained_path) keeps the whole state it was trained on.
+    old = json.loads((tmp_path / "ck" / "config.json").read_text())
+    old["state_names"] = old["state_index"] = None
+    (tmp_path / "ck" / "config.json").write_text(json.dumps(old))
+    cfg = P3POConfig.from_pretrained(tmp_path / "ck")
+    cfg.pretrained_path = tmp_path / "ck"
+    cfg.set_dataset_feature_metadata(dict(ds.meta.features))
+    assert cfg.state_names is None and cfg.state_dim == 4
     no_state = {k: v for k, v in ds.meta.features.items() if k != "observation.state"}
     with pytest.raises(P3POError, match="which this dataset lacks"):
         P3POConfig(state_names=["eef.x"]).set_dataset_feature_metadata(no_state)
