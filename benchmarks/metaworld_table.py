@@ -64,10 +64,11 @@ def plot_success(groups: list[str], methods: dict[str, str], cells: dict, figure
     ax.set_xticks(range(len(groups)), groups, fontsize=fontsize)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success (95% Wilson)")
-    ax.legend(fontsize=7, loc="lower right")
+    # above the axes, in one row: inside, it hides the bars of the last groups
+    ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=len(methods), frameon=False)
     fig.tight_layout()
     figure.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(figure, dpi=120)
+    fig.savefig(figure, dpi=120, bbox_inches="tight")
     print(f"\nwrote {figure}")
 
 

@@ -2,11 +2,17 @@
 95% Wilson interval) and each task's keypoint score.
 
     .venv/bin/python benchmarks/xarm_axes_table.py --out benchmarks/out/axes
+
+The cells come from two places: `--record` (benchmarks/records/xarm_axes.json, committed: every
+cell measured so far, k/n and the date of its eval_info.json) and the evaluation folders under
+--out, which replace the record's cell and are written back into it. So one machine's folders
+never hold every row (a fresh checkout has none), yet the plot always shows every measured row.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import sys
 from pathlib import Path
@@ -26,32 +32,48 @@ def condition(name: str) -> str | None:
     return None
 
 
+def merged_cells(out: Path, record: Path) -> dict:
+    """task -> condition -> method -> {k, n, measured}: the record, updated from the folders under out."""
+    cells = json.loads(record.read_text()) if record.exists() else {}
+    before = json.dumps(cells, sort_keys=True)
+    for task in ("lift", "place"):
+        for p in sorted((out / task).glob("eval_*_*")) if (out / task).is_dir() else []:
+            c = condition(p.name) if p.is_dir() else None
+            if c is None or (r := cell(p)) is None:
+                continue
+            m = next(m for m in sorted(METHODS, key=len, reverse=True) if p.name.startswith(f"eval_{m}_"))
+            date = datetime.date.fromtimestamp((p / "eval_info.json").stat().st_mtime).isoformat()
+            cells.setdefault(task, {}).setdefault(c, {})[m] = {"k": r[0], "n": r[1], "measured": date}
+    if json.dumps(cells, sort_keys=True) != before:
+        record.parent.mkdir(parents=True, exist_ok=True)
+        record.write_text(json.dumps(cells, indent=1) + "\n")
+    return cells
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", type=Path, default=Path("benchmarks/out/axes"))
+    ap.add_argument("--record", type=Path, default=Path("benchmarks/records/xarm_axes.json"))
     ap.add_argument("--figure", type=Path, default=Path("benchmarks/figures/xarm_axes_success.png"))
     args = ap.parse_args()
+    cells = merged_cells(args.out, args.record)
     success = {}
-    for task in ("lift", "place"):
-        d = args.out / task
-        if not d.is_dir():
-            continue
-        conds = sorted({c for p in d.glob("eval_*_*") if p.is_dir() and (c := condition(p.name))})
+    for task, conds in cells.items():
         print(f"\n{task}\n| condition | " + " | ".join(METHODS.values()) + " |\n" + "|---" * (len(METHODS) + 1) + "|")
-        for c in conds:
-            cells = []
+        for c, by_method in conds.items():
+            row = []
             for m in METHODS:
-                r = cell(d / f"eval_{m}_{c}")
-                if r is None:
-                    cells.append("-")
+                if m not in by_method:
+                    row.append("-")
                     continue
-                k, n = r
+                k, n = by_method[m]["k"], by_method[m]["n"]
                 lo, hi = wilson(k, n)
-                cells.append(f"{k}/{n} ({100 * k / n:.0f}%, {100 * lo:.0f}-{100 * hi:.0f})")
-                success[(f"{task}\n{c}", m)] = r
-            print(f"| {c} | " + " | ".join(cells) + " |")
-        if (d / "score.json").exists():
-            o = json.loads((d / "score.json").read_text())["overall"]
+                row.append(f"{k}/{n} ({100 * k / n:.0f}%, {100 * lo:.0f}-{100 * hi:.0f}; {by_method[m]['measured']})")
+                success[(f"{task}\n{c}", m)] = (k, n)
+            print(f"| {c} | " + " | ".join(row) + " |")
+        score = args.out / task / "score.json"
+        if score.exists():
+            o = json.loads(score.read_text())["overall"]
             print(f"keypoints ({task} training set): median {o['median_px']:.2f} px, within 5 px {o['within5']:.3f}, "
                   f"delta_avg {o['delta_avg']:.3f}, occlusion accuracy {o['oa']:.3f}")
     if success:
