@@ -2,11 +2,16 @@
 95% Wilson interval) and the keypoint score of each task's propagated training set.
 
     .venv/bin/python benchmarks/metaworld_table.py --out benchmarks/out/mw [--tasks "pick-place-v3 ..."]
+
+Cells come from a committed record (`--record`, benchmarks/records/metaworld.json: k, n and the date
+of each cell measured so far) with the evaluation folders under --out laid over it and written back:
+a machine holding some tasks' folders only still tables and plots every measured cell.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import math
 from pathlib import Path
@@ -35,6 +40,34 @@ def cell(d: Path) -> tuple[int, int] | None:
     else:  # LeRobot's layout for suite envs (metaworld): per task, its episodes' successes
         wins = [bool(x) for t in info["per_task"] for x in t["metrics"]["successes"]]
     return sum(wins), len(wins)
+
+
+def measured(d: Path) -> dict | None:
+    """A record entry for the evaluation folder d: k, n and the date its eval_info.json was written."""
+    if (r := cell(d)) is None:
+        return None
+    date = datetime.date.fromtimestamp((d / "eval_info.json").stat().st_mtime).isoformat()
+    return {"k": r[0], "n": r[1], "measured": date}
+
+
+def merge_record(record: Path, found: dict) -> dict:
+    """The record's nested cells (group -> ... -> method -> entry) with `found` laid over them; written
+    back when something changed."""
+    cells = json.loads(record.read_text()) if record.exists() else {}
+    before = json.dumps(cells, sort_keys=True)
+
+    def lay(dst: dict, src: dict) -> None:
+        for key, v in src.items():
+            if "k" in v:
+                dst[key] = v
+            else:
+                lay(dst.setdefault(key, {}), v)
+
+    lay(cells, found)
+    if json.dumps(cells, sort_keys=True) != before:
+        record.parent.mkdir(parents=True, exist_ok=True)
+        record.write_text(json.dumps(cells, indent=1) + "\n")
+    return cells
 
 
 def plot_success(groups: list[str], methods: dict[str, str], cells: dict, figure: Path,
@@ -75,11 +108,15 @@ def plot_success(groups: list[str], methods: dict[str, str], cells: dict, figure
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", type=Path, default=Path("benchmarks/out/mw"))
-    ap.add_argument("--tasks", default="")
+    ap.add_argument("--tasks", default="", help="the tasks to table (default: every task of the record and --out)")
+    ap.add_argument("--record", type=Path, default=Path("benchmarks/records/metaworld.json"))
     ap.add_argument("--figure", type=Path, default=Path("benchmarks/figures/metaworld_success.png"))
     args = ap.parse_args()
-    tasks = args.tasks.split() or sorted(p.name for p in args.out.iterdir() if p.is_dir())
-    rows = {t: {m: cell(args.out / t / f"eval_{m}") for m in METHODS} for t in tasks}
+    on_disk = sorted(p.name for p in args.out.iterdir() if p.is_dir()) if args.out.is_dir() else []
+    found = {t: {m: e for m in METHODS if (e := measured(args.out / t / f"eval_{m}"))} for t in on_disk}
+    record = merge_record(args.record, {t: ms for t, ms in found.items() if ms})
+    tasks = args.tasks.split() or list(dict.fromkeys([*record, *on_disk]))
+    rows = {t: {m: (e["k"], e["n"]) if (e := record.get(t, {}).get(m)) else None for m in METHODS} for t in tasks}
     print("| task | " + " | ".join(METHODS.values()) + " |")
     print("|---" * (len(METHODS) + 1) + "|")
     for t, r in rows.items():
@@ -90,7 +127,7 @@ def main() -> None:
             else:
                 k, n = r[m]
                 lo, hi = wilson(k, n)
-                cells.append(f"{k}/{n} ({100 * k / n:.0f}%, {100 * lo:.0f}-{100 * hi:.0f})")
+                cells.append(f"{k}/{n} ({100 * k / n:.0f}%, {100 * lo:.0f}-{100 * hi:.0f}; {record[t][m]['measured']})")
         print(f"| {t} | " + " | ".join(cells) + " |")
     print("\nkeypoints (visible frames, score-keypoints on the 30 training episodes):")
     for t in tasks:
@@ -106,7 +143,6 @@ def main() -> None:
         return
     plot_success([t.removesuffix("-v3") for t in tasks], METHODS,
                  {(t.removesuffix("-v3"), m): rows[t][m] for t in tasks for m in METHODS}, args.figure)
-
 
 
 if __name__ == "__main__":

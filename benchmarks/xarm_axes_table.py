@@ -12,13 +12,12 @@ never hold every row (a fresh checkout has none), yet the plot always shows ever
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from metaworld_table import cell, plot_success, wilson  # noqa: E402
+from metaworld_table import measured, merge_record, plot_success, wilson  # noqa: E402
 
 METHODS = {"p3po": "P3-PO 3D, points only", "p3po_arm": "P3-PO 3D, defaults (+ state, no gripper)",
            "p3po_state": "P3-PO 3D + whole state", "oracle": "ground-truth oracle", "act": "ACT (images)"}
@@ -34,20 +33,15 @@ def condition(name: str) -> str | None:
 
 def merged_cells(out: Path, record: Path) -> dict:
     """task -> condition -> method -> {k, n, measured}: the record, updated from the folders under out."""
-    cells = json.loads(record.read_text()) if record.exists() else {}
-    before = json.dumps(cells, sort_keys=True)
+    found: dict = {}
     for task in ("lift", "place"):
         for p in sorted((out / task).glob("eval_*_*")) if (out / task).is_dir() else []:
             c = condition(p.name) if p.is_dir() else None
-            if c is None or (r := cell(p)) is None:
+            if c is None or (e := measured(p)) is None:
                 continue
             m = next(m for m in sorted(METHODS, key=len, reverse=True) if p.name.startswith(f"eval_{m}_"))
-            date = datetime.date.fromtimestamp((p / "eval_info.json").stat().st_mtime).isoformat()
-            cells.setdefault(task, {}).setdefault(c, {})[m] = {"k": r[0], "n": r[1], "measured": date}
-    if json.dumps(cells, sort_keys=True) != before:
-        record.parent.mkdir(parents=True, exist_ok=True)
-        record.write_text(json.dumps(cells, indent=1) + "\n")
-    return cells
+            found.setdefault(task, {}).setdefault(c, {})[m] = e
+    return merge_record(record, found)
 
 
 def main() -> None:
