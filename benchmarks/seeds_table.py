@@ -9,7 +9,13 @@ method: `k1/n, k2/n, k3/n -> mean% [lo, hi]`) and seeds.png (bars at the mean, t
 
 The interval is a two-level bootstrap (10 000 resamples): seeds are drawn with replacement, then
 episodes within each drawn seed, so it holds both what a training seed changes and the episodes'
-own noise; with one seed it is the plain bootstrap over episodes.
+own noise; with one seed it is the plain bootstrap over episodes. It needs each seed's k/n only
+(which episodes failed does not change a resample's distribution).
+
+Every cell measured so far is kept in a committed record (`--record`, benchmarks/records/seeds_lift.json:
+method -> condition -> seed -> k, n, date); the cells found under --cells replace the record's and are
+written back, so the table and `--figure` hold runs no single machine keeps (`p3po_whole_state`: the
+policy's defaults of the nineteenth to twenty-third sessions, the whole robot state).
 """
 
 from __future__ import annotations
@@ -21,21 +27,27 @@ from pathlib import Path
 
 import numpy as np
 
+from metaworld_table import measured, merge_record
 from success_table import ROWS
 
+# legend names of the methods cells are named by (others are shown as named)
+LABELS = {"p3po": "P3-PO, defaults (points + state without the gripper)",
+          "p3po_whole_state": "P3-PO, points + the whole state (defaults until the 24th session)",
+          "act": "ACT (images + state)"}
 CELL = re.compile(r"(?P<method>.+)_s(?P<seed>\d+)__(?P<cond>[a-z0-9_]+)$")
 
 
-def load(cells: Path) -> dict[str, dict[str, dict[int, list[bool]]]]:
-    """method -> condition -> seed -> per-episode successes."""
-    out: dict = {}
-    for f in sorted(cells.glob("*/eval_info.json")):
+def load(cells: Path, record: Path) -> dict[str, dict[str, dict[int, list[bool]]]]:
+    """method -> condition -> seed -> per-episode successes (k ones, n - k zeros), the record's cells
+    with those under `cells` laid over them."""
+    found: dict = {}
+    for f in sorted(cells.glob("*/eval_info.json")) if cells.is_dir() else []:
         m = CELL.match(f.parent.name)
-        if not m:
-            continue
-        successes = json.loads(f.read_text())["per_task"][0]["metrics"]["successes"]
-        out.setdefault(m["method"], {}).setdefault(m["cond"], {})[int(m["seed"])] = [bool(s) for s in successes]
-    return out
+        if m:
+            found.setdefault(m["method"], {}).setdefault(m["cond"], {})[m["seed"]] = measured(f.parent)
+    merged = merge_record(record, found)
+    return {m: {c: {int(s): [True] * e["k"] + [False] * (e["n"] - e["k"]) for s, e in seeds.items()}
+                for c, seeds in conds.items()} for m, conds in merged.items()}
 
 
 def bootstrap(per_seed: list[list[bool]], n_boot: int = 10_000, rng_seed: int = 0) -> tuple[float, float, float]:
@@ -56,8 +68,10 @@ def main() -> None:
     p.add_argument("--cells", default="benchmarks/out/seeds/cells")
     p.add_argument("--methods", default="", help="comma-separated; default: every method found")
     p.add_argument("--out", default="benchmarks/out/seeds")
+    p.add_argument("--record", default="benchmarks/records/seeds_lift.json")
+    p.add_argument("--figure", default="benchmarks/figures/seeds_lift.png")
     a = p.parse_args()
-    data = load(Path(a.cells))
+    data = load(Path(a.cells), Path(a.record))
     methods = [m for m in a.methods.split(",") if m] or sorted(data)
     missing = [m for m in methods if m not in data]
     if missing:
@@ -83,9 +97,9 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "seeds.md").write_text("\n".join(lines) + "\n")
     (out / "seeds.json").write_text(json.dumps(summary, indent=2) + "\n")
-    plot(summary, conds, out / "seeds.png")
+    plot(summary, conds, Path(a.figure))
     print("\n".join(lines))
-    print(f"wrote {out / 'seeds.md'}, {out / 'seeds.png'}")
+    print(f"wrote {out / 'seeds.md'}, {a.figure}")
 
 
 def plot(summary: dict, conds: list[str], path: Path) -> None:
@@ -102,11 +116,12 @@ def plot(summary: dict, conds: list[str], path: Path) -> None:
         mean = np.array([100 * summary[m][c]["mean"] if c in summary[m] else np.nan for c in conds])
         lo = np.array([100 * summary[m][c]["ci95"][0] if c in summary[m] else np.nan for c in conds])
         hi = np.array([100 * summary[m][c]["ci95"][1] if c in summary[m] else np.nan for c in conds])
-        ax.bar(x + (i - (len(methods) - 1) / 2) * w, mean, w, yerr=[mean - lo, hi - mean], capsize=3, label=m)
+        ax.bar(x + (i - (len(methods) - 1) / 2) * w, mean, w, yerr=[mean - lo, hi - mean], capsize=3,
+               label=LABELS.get(m, m))
     ax.set_xticks(x, [ROWS[c] for c in conds], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success (%), mean over training seeds")
     ax.set_ylim(0, 105)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.legend(fontsize=8, loc="lower left")
     ax.set_title("xArm lift: success, 95% two-level bootstrap interval (seeds, episodes)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
