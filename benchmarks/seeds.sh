@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The main lift table over training seeds (issue 14), resumable: each training and each cell is kept.
 #   nohup bash benchmarks/seeds.sh > benchmarks/out/seeds/run.log 2>&1 &
-# P3-PO (the policy's defaults, 5000 steps, ~13 min each here) and the converged ACT of
-# benchmarks/image_baselines.sh (96 px; ~2 h each) trained with SEEDS, every condition of
+# P3-PO (the policy's defaults, 5000 steps, ~15 min each here; p3po_noise: + --policy.keypoint_noise_m=0.005)
+# and the converged ACT of benchmarks/image_baselines.sh (96 px; ~2 h each) trained with SEEDS, every condition of
 # success_table.py on 30 episodes (seeds 1000..), then seeds_table.py: per-seed k/n, the mean and a
 # two-level bootstrap interval. Same 30 demonstrations for every run (benchmarks/out/xarm_lift*).
 set -euo pipefail
@@ -21,17 +21,19 @@ ST="$PY benchmarks/success_table.py --out $OUT --jobs 2 --n_episodes=30 --condit
 for seed in $SEEDS; do
   for m in $METHODS; do
     case $m in
-      p3po)
-        d="$OUT/train_p3po_s$seed"
+      p3po|p3po_noise)  # p3po_noise: the defaults + a 5 mm training offset per keypoint (the candidate default)
+        d="$OUT/train_${m}_s$seed"
+        extra=()
+        [ "$m" = p3po ] || extra=(--policy.keypoint_noise_m=0.005)
         if [ ! -d "$d/$CK" ]; then
           rm -rf "$d"
-          echo "[seeds] training p3po, seed $seed"
+          echo "[seeds] training $m, seed $seed"
           $BIN/lerobot-train --policy.type=p3po --dataset.repo_id=local/xarm_lift_kp \
             --dataset.root=benchmarks/out/xarm_lift_kp --policy.device=cpu --policy.push_to_hub=false \
             --wandb.enable=false --num_workers=0 --batch_size=64 --steps=5000 --save_freq=5000 --seed="$seed" \
-            --output_dir="$d" > "$d.log" 2>&1
+            "${extra[@]}" --output_dir="$d" > "$d.log" 2>&1
         fi
-        $ST --methods "p3po_s$seed=$d/$CK" ;;
+        $ST --methods "${m}_s$seed=$d/$CK" ;;
       act)  # image_baselines.sh trains it (resumable) in its own folder per seed
         BENCH_OUT="$OUT/act_s$seed" TRAIN_SEED="$seed" METHODS=act STEPS="$ACT_STEPS" STAGES=record,train \
           bash benchmarks/image_baselines.sh
