@@ -223,10 +223,10 @@ class P3POConfig(PreTrainedConfig):
         inputs = {OBS_KEYPOINTS: PolicyFeature(type=FeatureType.STATE, shape=(k3,))}
         if self.use_state and OBS_STATE not in features:
             raise P3POError(f"--policy.use_state=true but the dataset has no {OBS_STATE}: turn it off")
-        # A checkpoint saved before state_names existed (null there, pretrained_path set by --policy.path)
-        # was trained on the whole state: fine-tuning it must keep that width, not pick the default.
-        old_checkpoint = self.pretrained_path is not None
-        if self.state_names is None and not old_checkpoint and self.use_state is not False and OBS_STATE in features:
+        # A loaded checkpoint (--policy.path sets pretrained_path) with state_names null was saved before
+        # they existed and trained on the whole state: fine-tuning it keeps that width, not the default.
+        loaded = self.pretrained_path is not None
+        if self.state_names is None and not loaded and self.use_state is not False and OBS_STATE in features:
             self.state_names = default_state_names(features[OBS_STATE])
             if self.state_names is not None:
                 logger.info(f"p3po reads {OBS_STATE} entries {self.state_names}, not the gripper's "
