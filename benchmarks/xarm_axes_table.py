@@ -23,11 +23,12 @@ METHODS = {"p3po": "P3-PO 3D, points only", "p3po_arm": "P3-PO 3D, defaults (+ s
            "p3po_state": "P3-PO 3D + whole state", "oracle": "ground-truth oracle", "act": "ACT (images)"}
 
 
-def condition(name: str) -> str | None:
-    """The condition of an evaluation folder `eval_<method>_<condition>` (method names hold `_` too)."""
+def method_and_condition(name: str) -> tuple[str, str] | None:
+    """The method and condition of an evaluation folder `eval_<method>_<condition>` (method names hold
+    `_` too: the longest matching method wins)."""
     for m in sorted(METHODS, key=len, reverse=True):
         if name.startswith(f"eval_{m}_"):
-            return name[len(f"eval_{m}_"):]
+            return m, name[len(f"eval_{m}_"):]
     return None
 
 
@@ -36,10 +37,10 @@ def merged_cells(out: Path, record: Path) -> dict:
     found: dict = {}
     for task in ("lift", "place"):
         for p in sorted((out / task).glob("eval_*_*")) if (out / task).is_dir() else []:
-            c = condition(p.name) if p.is_dir() else None
-            if c is None or (e := measured(p)) is None:
+            mc = method_and_condition(p.name) if p.is_dir() else None
+            if mc is None or (e := measured(p)) is None:
                 continue
-            m = next(m for m in sorted(METHODS, key=len, reverse=True) if p.name.startswith(f"eval_{m}_"))
+            m, c = mc
             found.setdefault(task, {}).setdefault(c, {})[m] = e
     return merge_record(record, found)
 
