@@ -116,8 +116,9 @@ def plot(summary: dict, conds: list[str], path: Path) -> None:
         mean = np.array([100 * summary[m][c]["mean"] if c in summary[m] else np.nan for c in conds])
         lo = np.array([100 * summary[m][c]["ci95"][0] if c in summary[m] else np.nan for c in conds])
         hi = np.array([100 * summary[m][c]["ci95"][1] if c in summary[m] else np.nan for c in conds])
+        n_seeds = max((len(summary[m][c]["per_seed"]) for c in summary[m]), default=0)
         ax.bar(x + (i - (len(methods) - 1) / 2) * w, mean, w, yerr=[mean - lo, hi - mean], capsize=3,
-               label=LABELS.get(m, m))
+               label=f"{LABELS.get(m, m)}; {n_seeds} training seed{'s' * (n_seeds != 1)}")
     ax.set_xticks(x, [ROWS[c] for c in conds], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success (%), mean over training seeds")
     ax.set_ylim(0, 105)
