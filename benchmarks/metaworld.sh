@@ -13,6 +13,8 @@ OUT=${BENCH_OUT:-benchmarks/out/mw}
 # A pick-and-place, an articulated object, a button, an insertion (the ring onto the peg) and a push.
 TASKS=${TASKS:-pick-place-v3 door-open-v3 button-press-topdown-v3 assembly-v3 plate-slide-v3}
 STAGES=${STAGES:-record,keypoints,train,eval}
+# The recordings made and propagated: the depth variant (3D rows, oracle) and LeRobot's stock env (2D rows).
+VARIANTS=${VARIANTS:-rgbd stock}
 N_DEMOS=${N_DEMOS:-30}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
@@ -39,7 +41,7 @@ for task in $TASKS; do
   d="$OUT/$task"
   mkdir -p "$d"
   if has record; then
-    for variant in rgbd stock; do
+    for variant in $VARIANTS; do
       [ -d "$d/$variant" ] && continue
       if [ $variant = rgbd ]; then env=(--env.type=metaworld_rgbd); else env=(--env.type=metaworld); fi
       echo "[mw] $task: recording $N_DEMOS $variant demonstrations"
@@ -48,7 +50,7 @@ for task in $TASKS; do
     done
   fi
   if has keypoints; then
-    for variant in rgbd stock; do
+    for variant in $VARIANTS; do
       [ -f "$d/annotation_$variant.json" ] || $BIN/lerobot-p3po annotate --dataset.repo_id="local/mw_${task}_$variant" \
         --dataset.root="$d/$variant" --episode=0 --frame="$(frame_of "$task" $variant)" --from_landmarks="$(points "$task")" \
         --output="$d/annotation_$variant.json" > /dev/null
@@ -130,4 +132,5 @@ for task in $TASKS; do
     esac
   done
 done
-$PY benchmarks/metaworld_table.py --out "$OUT" --tasks "$TASKS"
+# Every task measured so far (benchmarks/records/metaworld.json), not only this run's TASKS.
+$PY benchmarks/metaworld_table.py --out "$OUT"
