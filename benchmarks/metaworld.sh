@@ -69,8 +69,8 @@ done
 
 # Trainings (the policy's defaults, but the p3po and oracle rows read the points only, as the paper;
 # 5000 steps of batch 64 as on the xArm lift) and lerobot-eval cells on 30 unseen seeds. Most
-# important first: P3-PO 3D, then 2D on the stock env, the oracle; p3po_2d_state (2D +
-# --policy.use_state=true) and act (the image baseline) run when METHODS names them.
+# important first: P3-PO 3D, then 2D on the stock env, the oracle; p3po_2d_defaults (2D with the policy's
+# defaults: + hand xyz), p3po_2d_state (2D + the whole state) and act (the image baseline) run when METHODS names them.
 P3PO_STEPS=${P3PO_STEPS:-5000}
 # ACT as on the xArm (benchmarks/baseline_flags.sh): 96 px RGB + state from the depth variant's camera
 # (the same expert episodes, recorded again without depth), ACT_STEPS steps, a checkpoint every ACT_SAVE.
@@ -108,6 +108,9 @@ for task in $TASKS; do
       p3po_2d)
         has train && train "$d" p3po_2d --policy.use_state=false --dataset.repo_id="local/mw_${task}_stock_kp" --dataset.root="$d/stock_kp"
         has eval && evaluate "$d" "$task" p3po_2d --env.type=metaworld ;;
+      p3po_2d_defaults)  # the same 2D points, every policy flag at its default: + the state less the gripper (hand xyz)
+        has train && train "$d" p3po_2d_defaults --dataset.repo_id="local/mw_${task}_stock_kp" --dataset.root="$d/stock_kp"
+        has eval && evaluate "$d" "$task" p3po_2d_defaults --env.type=metaworld ;;
       p3po_2d_state)  # the same 2D points plus the robot state: pixels cannot tell the hand's height
         has train && train "$d" p3po_2d_state --policy.use_state=true --dataset.repo_id="local/mw_${task}_stock_kp" \
           --dataset.root="$d/stock_kp"

@@ -17,6 +17,7 @@ import math
 from pathlib import Path
 
 METHODS = {"p3po_3d": "P3-PO 3D (metaworld_rgbd)", "p3po_2d": "P3-PO 2D (stock metaworld)",
+           "p3po_2d_defaults": "P3-PO 2D, policy defaults: + hand xyz (stock metaworld)",
            "p3po_2d_state": "P3-PO 2D + state (stock metaworld)",
            "oracle": "ground-truth oracle (3D)", "act": "ACT (images)"}
 

@@ -82,11 +82,26 @@ def _consensus(seeds: list[np.ndarray]) -> list[np.ndarray]:
     return kept if sum(len(k) for k in kept) else seeds
 
 
+def _at_points(fg: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
+    """The connected regions of `fg` that touch (within 3 px) one of the points."""
+    n, comp = cv2.connectedComponents(fg.astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
+    for u, v in points_roi:
+        ui, vi = int(round(u)), int(round(v))
+        keep[np.unique(comp[max(vi - 3, 0) : vi + 4, max(ui - 3, 0) : ui + 4])] = True
+    keep[0] = False
+    return keep[comp]
+
+
 def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
     """The object in an ROI: pixels that stand out from the ROI's border colour AND share the
     colours found at the points (those the points agree on, see `_consensus`: a different-coloured
     neighbour touching the object in the image is left out), in connected regions that touch
-    (within 3 px) one of the points."""
+    (within 3 px) one of the points. A point clicked on an object's outline also sees what lies
+    beyond it (a peg's top against the wall behind, a second background colour the border's median
+    does not hold): when most of the colours at the points have regions the ROI contains, the rest,
+    whose regions run into the ROI's border, are that background and are left out. (A minority of
+    contained colours is a highlight or a blend on an object bigger than the ROI: all are kept.)"""
     border = np.concatenate([lab_roi[0], lab_roi[-1], lab_roi[:, 0], lab_roi[:, -1]])
     bg = np.median(border, axis=0)
     fg = np.linalg.norm(lab_roi - bg, axis=-1) > SALIENCY_LAB
@@ -99,16 +114,14 @@ def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
     seeds = np.concatenate(seeds) if seeds else np.zeros((0, 3), np.float32)
     if len(seeds):
         seeds = seeds[:: max(1, len(seeds) // 64)]
-        d = np.linalg.norm(lab_roi[:, :, None, :] - seeds[None, None], axis=-1).min(-1)
-        fg &= d < SEED_LAB
-    n, comp = cv2.connectedComponents(fg.astype(np.uint8), connectivity=8)
-    keep = np.zeros(n, bool)
-    for u, v in points_roi:
-        ui, vi = int(round(u)), int(round(v))
-        win = comp[max(vi - 3, 0) : vi + 4, max(ui - 3, 0) : ui + 4]
-        keep[np.unique(win)] = True
-    keep[0] = False
-    mask = keep[comp]
+        near = np.linalg.norm(lab_roi[:, :, None, :] - seeds[None, None], axis=-1) < SEED_LAB  # (h, w, seeds)
+        edge = np.ones(fg.shape, bool)
+        edge[1:-1, 1:-1] = False
+        inner = [i for i in range(len(seeds)) if not (_at_points(fg & near[..., i], points_roi) & edge).any()]
+        if len(seeds) / 2 <= len(inner) < len(seeds):
+            near = near[..., inner]
+        fg &= near.any(-1)
+    mask = _at_points(fg, points_roi)
     if mask.sum() < 4:  # nothing salient: the whole ROI is the template
         mask[:] = True
     return mask

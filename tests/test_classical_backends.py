@@ -395,3 +395,30 @@ def test_a_carried_object_moves_with_the_hand_that_covers_it(carry):
         assert np.median(err) < 3.0, err
     else:
         assert np.median(err) > 8.0, err  # stalled behind the moving cube
+
+
+def test_a_point_on_an_outline_learns_the_object_not_the_second_background_colour_behind_it():
+    """A peg's top clicked where it meets the wall behind it (MetaWorld assembly's goal): the click's
+    window holds the peg's red and the wall's grey, both unlike the floor that the ROI's border mostly
+    shows. The wall's region runs out of the ROI, the peg's does not: the silhouette is the peg's,
+    and the moved peg is found (the sixth session's assembly goal, 10 of 30 first frames 38-66 px off,
+    had learned the wall's edge)."""
+    def peg_scene(px):
+        h, w = 96, 128
+        yy, xx = np.mgrid[0:h, 0:w]
+        grain = 12 * np.sin((xx + 0.3 * yy) / 2.5)  # a grained wooden floor
+        img = np.stack([150 + grain, 110 + grain, 80 + 0.5 * grain], -1)
+        img[yy < 30 + 0.15 * xx] = (110, 110, 115)  # the wall, above a slanted edge
+        top = 30 + 0.15 * px - 3  # the peg stands in front of the edge: its top against the wall
+        peg = (np.abs(xx - px) <= 2) & (yy >= top) & (yy <= top + 12)
+        img[peg] = (140, 55, 50)
+        return img.astype(np.uint8), np.array([[px, top]], np.float32), peg
+
+    ref, pts, peg = peg_scene(40)
+    ann = Annotation(points=pts.tolist(), labels=["peg_top"], image_size=[96, 128], image=ref)
+    model = build_model(to_lab(ref), pts, np.array([0]))
+    x0, y0, x1, y1 = model.box
+    assert peg[y0:y1, x0:x1][model.mask].mean() > 0.9, model.mask.sum()
+    new, truth, _ = peg_scene(84)
+    found = ClassicalCorrespondence(ann)(new)
+    assert np.abs(found - truth).max() < 1.5, found
