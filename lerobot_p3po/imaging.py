@@ -97,11 +97,14 @@ def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
     """The object in an ROI: pixels that stand out from the ROI's border colour AND share the
     colours found at the points (those the points agree on, see `_consensus`: a different-coloured
     neighbour touching the object in the image is left out), in connected regions that touch
-    (within 3 px) one of the points. A point clicked on an object's outline also sees what lies
-    beyond it (a peg's top against the wall behind, a second background colour the border's median
-    does not hold): when most of the colours at the points have regions the ROI contains, the rest,
-    whose regions run into the ROI's border, are that background and are left out. (A minority of
-    contained colours is a highlight or a blend on an object bigger than the ROI: all are kept.)"""
+    (within 3 px) one of the points. An object of one point clicked on its outline also sees what
+    lies beyond it (a peg's top against the wall behind, a second background colour the border's
+    median does not hold): when most of the colours at the point have regions the ROI contains, and
+    the rest, whose regions run into the ROI's border, lie along less than half of their outline,
+    the rest are that background and are left out. Kept: a minority of contained colours (a
+    highlight or a blend on an object bigger than the ROI), a contained region the rest surrounds (a
+    mark on a bigger object's face: the object is the face), and every colour of an object of
+    several points (their ROI spans it; `_consensus` sorts their colours)."""
     border = np.concatenate([lab_roi[0], lab_roi[-1], lab_roi[:, 0], lab_roi[:, -1]])
     bg = np.median(border, axis=0)
     fg = np.linalg.norm(lab_roi - bg, axis=-1) > SALIENCY_LAB
@@ -118,8 +121,13 @@ def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
         edge = np.ones(fg.shape, bool)
         edge[1:-1, 1:-1] = False
         inner = [i for i in range(len(seeds)) if not (_at_points(fg & near[..., i], points_roi) & edge).any()]
-        if len(seeds) / 2 <= len(inner) < len(seeds):
-            near = near[..., inner]
+        if len(points_roi) == 1 and len(seeds) / 2 <= len(inner) < len(seeds):
+            held = _at_points(fg & near[..., inner].any(-1), points_roi)
+            grown = cv2.dilate(held.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2)
+            ring = grown.astype(bool) & ~held  # its outline
+            rest = fg & np.delete(near, inner, axis=-1).any(-1)
+            if (ring & rest).sum() < 0.5 * ring.sum():
+                near = near[..., inner]
         fg &= near.any(-1)
     mask = _at_points(fg, points_roi)
     if mask.sum() < 4:  # nothing salient: the whole ROI is the template

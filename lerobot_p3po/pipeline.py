@@ -37,6 +37,7 @@ class KeypointFrame:
 
 
 TOP_FACE_SHIFT = 0.03  # of the image diagonal: ~10 px at 224 px, a third of a 7 cm cube's side
+REDETECT_NEAR = 0.05  # of the image diagonal: 16 px at 224 px
 SETTLE_JUMP = 0.02  # 14 px at 480 px: MetaWorld's stale bodies jump 40-100 px; tracking noise is 1-3 px
 
 
@@ -60,6 +61,12 @@ class PipelineSettings:
     # first look is at once for an object the tracker lost, after `redetect_every` frames otherwise.
     redetect_every: int = 5
     redetect_score: float = 0.8
+    # ... plus up to `redetect_far` of it for a match far from where the object was held (a Gaussian
+    # in the distance, REDETECT_NEAR of the image diagonal): while the object is still covered, the
+    # best match in the image is something else (MetaWorld assembly's red peg behind the red arm: the
+    # arm's wrist, 43 px away, at 0.86-0.90 of the peg's first score), and once uncovered it is found
+    # where it was held. 0: any place alike.
+    redetect_far: float = 0.15
     # Settling: on the `settle_frames` frames after an episode's first the correspondence looks
     # again, and an object it finds farther than SETTLE_JUMP of the image diagonal from where the
     # tracker put it is restarted there (same backends as re-detection). LeRobot's MetaWorld renders
@@ -134,13 +141,19 @@ class KeypointPipeline:
         self.lifter.reset()
         self._episode_face = [None] * len(self._faces)
 
-    def _restart(self, rgb: np.ndarray, g: int, found: np.ndarray, scores: list, pts, vis) -> None:
+    def _restart(self, rgb: np.ndarray, g: int, found: np.ndarray, scores: list, pts, vis, far: bool = False) -> None:
         """Restarts object `g` where the correspondence found it, if it matches at least
-        redetect_score of its first-frame score there."""
+        redetect_score of its first-frame score there (`far`: plus redetect_far by the distance from
+        its held placement, see PipelineSettings)."""
+        s, idx = self.settings, self.tracker.groups[g]
+        need = s.redetect_score
+        if far and s.redetect_far > 0:
+            d = float(np.linalg.norm(found[idx] - pts[idx], axis=1).mean())
+            sigma = REDETECT_NEAR * float(np.hypot(*rgb.shape[:2]))
+            need += s.redetect_far * (1.0 - np.exp(-0.5 * (d / sigma) ** 2))
         first, now = self._first_scores[g], scores[g]
-        if not (np.isfinite(first) and np.isfinite(now) and now >= self.settings.redetect_score * first):
+        if not (np.isfinite(first) and np.isfinite(now) and now >= need * first):
             return
-        idx = self.tracker.groups[g]
         self.tracker.relocate(rgb, found[idx], g)
         self.lifter.forget(idx)
         pts[idx], vis[idx] = found[idx], True
@@ -177,7 +190,7 @@ class KeypointPipeline:
         found = np.asarray(self.correspondence(rgb), np.float32).reshape(-1, 2)
         scores = list(self.correspondence.last_scores)
         for g in due:
-            self._restart(rgb, g, found, scores, pts, vis)
+            self._restart(rgb, g, found, scores, pts, vis, far=True)
 
     def _place_on_faces(self, rgb: np.ndarray, pts: np.ndarray, depth: np.ndarray | None, intrinsics) -> dict:
         """Moves each top-face group's points onto its top face where it is measured (see

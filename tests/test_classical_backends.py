@@ -261,6 +261,35 @@ def test_redetection_waits_while_an_object_it_still_places_has_its_points_covere
     assert np.abs(out[-1].points_2d[0] - pts[0]).max() < 1.5 and out[-1].visible[0]
 
 
+def test_a_covered_object_waits_where_it_was_held_not_on_a_far_near_lookalike():
+    """The annotated object is covered whole (the tracker loses it) while a look-alike that matches at
+    0.89 of its first score lies far away (MetaWorld assembly's red peg behind the red arm, whose
+    wrist matched at 0.86-0.90). Re-detection asks more of a far match (redetect_far): the point waits
+    where it was held and is on its own object when the cover leaves; without that it jumps for good."""
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+
+    def scene(cover=False):
+        img = np.full((96, 160, 3), 128, np.uint8)
+        img[20:56, 16:52] = (200, 60, 60)  # the object: a red square with a white dot
+        img[24:28, 20:24] = 255
+        img[20:56, 100:136] = (200, 60, 60)  # the look-alike: the same, and a second, smaller white dot
+        img[24:28, 104:108] = 255
+        img[30:32, 104:106] = 255
+        if cover:
+            img[12:64, 8:60] = (30, 30, 160)
+        return img
+
+    pts = np.array([[22, 26]], np.float32)
+    ann = Annotation(points=pts.tolist(), labels=["corner"], image_size=[96, 160], image=scene())
+    last = {}
+    for far in (0.0, 0.15):
+        pipe = KeypointPipeline(ann, PipelineSettings(depth="none", redetect_far=far))
+        frames = [scene()] * 2 + [scene(cover=True)] * 6 + [scene()] * 6
+        last[far] = [pipe(f, None, None) for f in frames][-1]
+    assert np.abs(last[0.15].points_2d[0] - pts[0]).max() < 1.5 and last[0.15].visible[0]
+    assert last[0.0].points_2d[0][0] > 90  # without it the point moved to the look-alike and stayed
+
+
 def test_settle_frames_find_an_object_that_jumps_after_the_first_frame():
     """LeRobot's MetaWorld reset frame draws a peg where the previous episode had it; from the next
     frame on it stands 24 px away. The tracker alone stays behind until re-detection looks again
