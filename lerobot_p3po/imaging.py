@@ -93,18 +93,26 @@ def _at_points(fg: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
     return keep[comp]
 
 
-def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
+def sides_on_border(box: tuple[int, int, int, int], shape: tuple[int, int]) -> tuple[bool, bool, bool, bool]:
+    """Which sides (top, bottom, left, right) of an ROI box (x0, y0, x1, y1) are the image's border."""
+    x0, y0, x1, y1 = box
+    return y0 <= 0, y1 >= shape[0], x0 <= 0, x1 >= shape[1]
+
+
+def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray, outline: bool = False,
+                 image_sides: tuple[bool, bool, bool, bool] = (False, False, False, False)) -> np.ndarray:
     """The object in an ROI: pixels that stand out from the ROI's border colour AND share the
     colours found at the points (those the points agree on, see `_consensus`: a different-coloured
     neighbour touching the object in the image is left out), in connected regions that touch
-    (within 3 px) one of the points. An object of one point clicked on its outline also sees what
-    lies beyond it (a peg's top against the wall behind, a second background colour the border's
-    median does not hold): when most of the colours at the point have regions the ROI contains, and
-    the rest, whose regions run into the ROI's border, lie along less than half of their outline,
-    the rest are that background and are left out. Kept: a minority of contained colours (a
-    highlight or a blend on an object bigger than the ROI), a contained region the rest surrounds (a
-    mark on a bigger object's face: the object is the face), and every colour of an object of
-    several points (their ROI spans it; `_consensus` sorts their colours)."""
+    (within 3 px) one of the points. `outline` (one point: see `build_model`): a point clicked on its
+    object's outline also sees what lies beyond it (a peg's top against the wall behind, a second
+    background colour the border's median does not hold); when most of the colours at the point have
+    regions the ROI contains and the rest, whose regions run into the ROI's border, lie along less
+    than half of their outline, the rest are that background and are left out. Kept: a minority of
+    contained colours (a highlight or a blend on an object bigger than the ROI) and a contained region
+    the rest surrounds (a mark on a bigger object's face: the object is the face). `image_sides`: the
+    ROI's sides (top, bottom, left, right) that are the image's border, beyond which the object may go
+    on: a region reaching them says nothing."""
     border = np.concatenate([lab_roi[0], lab_roi[-1], lab_roi[:, 0], lab_roi[:, -1]])
     bg = np.median(border, axis=0)
     fg = np.linalg.norm(lab_roi - bg, axis=-1) > SALIENCY_LAB
@@ -118,10 +126,13 @@ def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray) -> np.ndarray:
     if len(seeds):
         seeds = seeds[:: max(1, len(seeds) // 64)]
         near = np.linalg.norm(lab_roi[:, :, None, :] - seeds[None, None], axis=-1) < SEED_LAB  # (h, w, seeds)
-        edge = np.ones(fg.shape, bool)
-        edge[1:-1, 1:-1] = False
+        edge = np.zeros(fg.shape, bool)
+        for side, cut in zip((0, -1), image_sides[:2], strict=True):
+            edge[side] |= not cut
+        for side, cut in zip((0, -1), image_sides[2:], strict=True):
+            edge[:, side] |= not cut
         inner = [i for i in range(len(seeds)) if not (_at_points(fg & near[..., i], points_roi) & edge).any()]
-        if len(points_roi) == 1 and len(seeds) / 2 <= len(inner) < len(seeds):
+        if outline and len(points_roi) == 1 and len(seeds) / 2 <= len(inner) < len(seeds):
             held = _at_points(fg & near[..., inner].any(-1), points_roi)
             grown = cv2.dilate(held.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2)
             ring = grown.astype(bool) & ~held  # its outline
@@ -188,15 +199,16 @@ def channels(lab: np.ndarray, hue_ab: np.ndarray | None, chroma_ref: float) -> n
     return np.stack(out, axis=-1).astype(np.float32)
 
 
-def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray) -> ObjectModel:
-    pts = points[index]
+def _silhouette(lab: np.ndarray, pts: np.ndarray, outline: bool) -> tuple[tuple[int, int, int, int], np.ndarray]:
+    """An object's ROI box and salient mask, the ROI grown to the whole salient object (at most twice
+    the points' box each way), so the template holds the object's silhouette, not only the
+    neighbourhood of the points."""
     h, w = lab.shape[:2]
     x0, y0, x1, y1 = object_roi(pts, (h, w))
-    mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32))
-    # Grow the ROI to the whole salient object (at most twice the points' box each way), so the
-    # template holds the object's silhouette, not only the neighbourhood of the points.
     bx0, by0, bx1, by1 = x0, y0, x1, y1
     ext = max(x1 - x0, y1 - y0)
+    mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32), outline,
+                        sides_on_border((x0, y0, x1, y1), (h, w)))
     for _ in range(4):
         ys, xs = np.nonzero(mask)
         if not len(xs) or mask.all():
@@ -208,7 +220,26 @@ def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray) -> Objec
         if (nx0, ny0, nx1, ny1) == (x0, y0, x1, y1):
             break
         x0, y0, x1, y1 = int(nx0), int(ny0), int(nx1), int(ny1)
-        mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32))
+        mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32), outline,
+                            sides_on_border((x0, y0, x1, y1), (h, w)))
+    return (x0, y0, x1, y1), mask
+
+
+def _chroma(lab: np.ndarray, box, mask: np.ndarray) -> float:
+    x0, y0, x1, y1 = box
+    return float(np.linalg.norm(lab[y0:y1, x0:x1, 1:][mask], axis=-1).mean())
+
+
+def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray) -> ObjectModel:
+    pts = points[index]
+    box, mask = _silhouette(lab, pts, outline=False)
+    if len(pts) == 1 and _chroma(lab, box, mask) < CHROMATIC_MIN:
+        # A grey silhouette of one point may be a coloured object and the background beyond its
+        # outline (salient_mask's `outline`): kept if that silhouette is coloured.
+        box2, mask2 = _silhouette(lab, pts, outline=True)
+        if _chroma(lab, box2, mask2) >= CHROMATIC_MIN:
+            box, mask = box2, mask2
+    x0, y0, x1, y1 = box
     roi = lab[y0:y1, x0:x1]
     rel = pts - np.array([x0, y0], np.float32)
     ab = roi[..., 1:][mask]

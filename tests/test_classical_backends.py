@@ -427,27 +427,23 @@ def test_a_carried_object_moves_with_the_hand_that_covers_it(carry):
 
 
 def test_a_point_on_an_outline_learns_the_object_not_the_second_background_colour_behind_it():
-    """A peg's top clicked where it meets the wall behind it (MetaWorld assembly's goal): the click's
-    window holds the peg's red and the wall's grey, both unlike the floor that the ROI's border mostly
-    shows. The wall's region runs out of the ROI, the peg's does not: the silhouette is the peg's,
-    and the moved peg is found (the sixth session's assembly goal, 10 of 30 first frames 38-66 px off,
-    had learned the wall's edge)."""
-    def peg_scene(px):
-        h, w = 96, 128
-        yy, xx = np.mgrid[0:h, 0:w]
-        grain = 12 * np.sin((xx + 0.3 * yy) / 2.5)  # a grained wooden floor
-        img = np.stack([150 + grain, 110 + grain, 80 + 0.5 * grain], -1)
-        img[yy < 30 + 0.15 * xx] = (110, 110, 115)  # the wall, above a slanted edge
-        top = 30 + 0.15 * px - 3  # the peg stands in front of the edge: its top against the wall
-        peg = (np.abs(xx - px) <= 2) & (yy >= top) & (yy <= top + 12)
-        img[peg] = (140, 55, 50)
-        return img.astype(np.uint8), np.array([[px, top]], np.float32), peg
+    """MetaWorld assembly's goal, clicked from its landmark on frame 0 of the benchmark's episode 0: the peg's
+    top edge, against the grey wall behind it. The click's window holds red peg and grey wall, both unlike
+    the floor that the ROI's border mostly shows, and peg + wall together come out grey: the model is made
+    again without the wall (a coloured peg), and the peg is found on other episodes' first frames (with the
+    wall it matched the wall's edge, 38-66 px off on 10 of the benchmark's 30; RESULTS, 28th session)."""
+    import json
+    from pathlib import Path
 
-    ref, pts, peg = peg_scene(40)
-    ann = Annotation(points=pts.tolist(), labels=["peg_top"], image_size=[96, 128], image=ref)
-    model = build_model(to_lab(ref), pts, np.array([0]))
-    x0, y0, x1, y1 = model.box
-    assert peg[y0:y1, x0:x1][model.mask].mean() > 0.9, model.mask.sum()
-    new, truth, _ = peg_scene(84)
-    found = ClassicalCorrespondence(ann)(new)
-    assert np.abs(found - truth).max() < 1.5, found
+    import cv2
+
+    data = Path(__file__).parent / "data" / "mw_assembly"
+    ann = Annotation.load(data / "annotation_rgbd.json")
+    goal = ann.labels.index("goal")
+    model = build_model(to_lab(ann.image), ann.points_array, np.array([goal]))
+    assert model.hue_ab is not None and model.mask.sum() < 200, (model.mask.sum(), model.chroma)  # the peg: ~114 px
+    truth = json.loads((data / "goal_truth.json").read_text())["goal_px"]
+    for name, uv in truth.items():
+        frame = cv2.cvtColor(cv2.imread(str(data / name)), cv2.COLOR_BGR2RGB)
+        found = ClassicalCorrespondence(ann)(frame)[goal]
+        assert np.linalg.norm(found - uv) < 3.0, (name, found, uv)
