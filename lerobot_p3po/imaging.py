@@ -126,19 +126,20 @@ def salient_mask(lab_roi: np.ndarray, points_roi: np.ndarray, outline: bool = Fa
     if len(seeds):
         seeds = seeds[:: max(1, len(seeds) // 64)]
         near = np.linalg.norm(lab_roi[:, :, None, :] - seeds[None, None], axis=-1) < SEED_LAB  # (h, w, seeds)
-        edge = np.zeros(fg.shape, bool)
-        for side, cut in zip((0, -1), image_sides[:2], strict=True):
-            edge[side] |= not cut
-        for side, cut in zip((0, -1), image_sides[2:], strict=True):
-            edge[:, side] |= not cut
-        inner = [i for i in range(len(seeds)) if not (_at_points(fg & near[..., i], points_roi) & edge).any()]
-        if outline and len(points_roi) == 1 and len(seeds) / 2 <= len(inner) < len(seeds):
-            held = _at_points(fg & near[..., inner].any(-1), points_roi)
-            grown = cv2.dilate(held.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2)
-            ring = grown.astype(bool) & ~held  # its outline
-            rest = fg & np.delete(near, inner, axis=-1).any(-1)
-            if (ring & rest).sum() < 0.5 * ring.sum():
-                near = near[..., inner]
+        if outline and len(points_roi) == 1:
+            edge = np.zeros(fg.shape, bool)
+            for side, cut in zip((0, -1), image_sides[:2], strict=True):
+                edge[side] |= not cut
+            for side, cut in zip((0, -1), image_sides[2:], strict=True):
+                edge[:, side] |= not cut
+            inner = [i for i in range(len(seeds)) if not (_at_points(fg & near[..., i], points_roi) & edge).any()]
+            if len(seeds) / 2 <= len(inner) < len(seeds):
+                held = _at_points(fg & near[..., inner].any(-1), points_roi)
+                grown = cv2.dilate(held.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2)
+                ring = grown.astype(bool) & ~held  # its outline
+                rest = fg & np.delete(near, inner, axis=-1).any(-1)
+                if (ring & rest).sum() < 0.5 * ring.sum():
+                    near = near[..., inner]
         fg &= near.any(-1)
     mask = _at_points(fg, points_roi)
     if mask.sum() < 4:  # nothing salient: the whole ROI is the template
