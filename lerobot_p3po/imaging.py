@@ -173,6 +173,7 @@ class ObjectModel:
     hue_ab: np.ndarray | None  # mean (a, b) direction of a chromatic object, None if achromatic
     chroma: float
     template: np.ndarray  # (h, w, C) float32 channels
+    outline: bool = False  # its silhouette left out the background beyond a one-point outline (build_model)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -231,15 +232,18 @@ def _chroma(lab: np.ndarray, box, mask: np.ndarray) -> float:
     return float(np.linalg.norm(lab[y0:y1, x0:x1, 1:][mask], axis=-1).mean())
 
 
-def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray) -> ObjectModel:
+def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray, outline: bool | None = None) -> ObjectModel:
+    """`outline`: None decides (below); True/False as a model of the same object decided on another frame
+    (the tracker re-learns each episode's first frame as the annotation's model did)."""
     pts = points[index]
     box, mask = _silhouette(lab, pts, outline=False)
-    if len(pts) == 1 and _chroma(lab, box, mask) < CHROMATIC_MIN:
+    used = False
+    if len(pts) == 1 and (outline or (outline is None and _chroma(lab, box, mask) < CHROMATIC_MIN)):
         # A grey silhouette of one point may be a coloured object and the background beyond its
         # outline (salient_mask's `outline`): kept if that silhouette is coloured.
         box2, mask2 = _silhouette(lab, pts, outline=True)
-        if _chroma(lab, box2, mask2) >= CHROMATIC_MIN:
-            box, mask = box2, mask2
+        if outline or _chroma(lab, box2, mask2) >= CHROMATIC_MIN:
+            box, mask, used = box2, mask2, True
     x0, y0, x1, y1 = box
     roi = lab[y0:y1, x0:x1]
     rel = pts - np.array([x0, y0], np.float32)
@@ -248,4 +252,4 @@ def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray) -> Objec
     chroma = float(np.linalg.norm(ab, axis=-1).mean())
     hue = mean_ab / np.linalg.norm(mean_ab) if chroma >= CHROMATIC_MIN and np.linalg.norm(mean_ab) > 1e-3 else None
     tmpl = channels(roi, hue, chroma)
-    return ObjectModel(index, (x0, y0, x1, y1), rel, mask, hue, chroma, tmpl)
+    return ObjectModel(index, (x0, y0, x1, y1), rel, mask, hue, chroma, tmpl, used)

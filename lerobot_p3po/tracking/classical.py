@@ -123,8 +123,8 @@ def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sig
 class _Object:
     """Tracking state of one group of points."""
 
-    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, aperture: float):
-        m = build_model(lab, pts, index)
+    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, aperture: float, outline=None):
+        m = build_model(lab, pts, index, outline)
         self.index, self.hue_ab, self.chroma = m.index, m.hue_ab, m.chroma
         self.flat = m.flat  # flat background or table: no search can place it, it is held
         # lightness, chroma and (chromatic objects only) hue, equally weighted
@@ -239,6 +239,12 @@ class ClassicalTracker:
         )
         self.num_points = annotation.num_points
         self._objects: list[_Object] = []
+        # Each object is learned afresh on each episode's first frame, with the annotation's model's
+        # decision on a one-point outline (imaging.build_model): decided again per frame, a peg + wall
+        # silhouette a little less grey than on the annotation kept the wall (assembly, RESULTS 28th).
+        ref = None if annotation.image is None else to_lab(annotation.image)
+        self._outline = [None if ref is None else build_model(ref, annotation.points_array, idx).outline
+                         for idx in self.groups]
 
     def init(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, np.float32).reshape(-1, 2)
@@ -248,8 +254,8 @@ class ClassicalTracker:
         pts = np.clip(pts, 0, np.float32([w - 1, h - 1]))  # an object's model is learned from pixels inside the image
         lab = to_lab(image)
         opt = self.options
-        self._objects = [_Object(lab, pts, idx, opt.point_radius, opt.max_samples, opt.aperture)
-                         for idx in self.groups]
+        self._objects = [_Object(lab, pts, idx, opt.point_radius, opt.max_samples, opt.aperture, self._outline[g])
+                         for g, idx in enumerate(self.groups)]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
         self.lost = np.zeros(len(self._objects), bool)
@@ -271,7 +277,8 @@ class ClassicalTracker:
         h, w = image.shape[:2]
         self.points[idx] = np.clip(np.asarray(points, np.float32).reshape(-1, 2), 0, np.float32([w - 1, h - 1]))
         opt = self.options
-        o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples, opt.aperture)
+        o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples, opt.aperture,
+                    self._outline[group])
         self._objects[group] = o
         for m in self._recent:  # its motion starts afresh here
             m[group] = 0.0
