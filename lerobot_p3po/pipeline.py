@@ -65,7 +65,8 @@ class PipelineSettings:
     # in the distance, REDETECT_NEAR of the image diagonal): while the object is still covered, the
     # best match in the image is something else (MetaWorld assembly's red peg behind the red arm: the
     # arm's wrist, 43 px away, at 0.86-0.90 of the peg's first score), and once uncovered it is found
-    # where it was held. 0: any place alike.
+    # where it was held. Not in an episode's first settle_frames + redetect_every frames, where
+    # MetaWorld's stale reset bodies jump far (pick-place's goal sphere). 0: any place alike.
     redetect_far: float = 0.15
     # Settling: on the `settle_frames` frames after an episode's first the correspondence looks
     # again, and an object it finds farther than SETTLE_JUMP of the image diagonal from where the
@@ -147,7 +148,7 @@ class KeypointPipeline:
         its held placement, see PipelineSettings)."""
         s, idx = self.settings, self.tracker.groups[g]
         need = s.redetect_score
-        if far and s.redetect_far > 0:
+        if far and s.redetect_far > 0 and self._frame > s.settle_frames + s.redetect_every:
             d = float(np.linalg.norm(found[idx] - pts[idx], axis=1).mean())
             sigma = REDETECT_NEAR * float(np.hypot(*rgb.shape[:2]))
             need += s.redetect_far * (1.0 - np.exp(-0.5 * (d / sigma) ** 2))

@@ -265,7 +265,8 @@ def test_a_covered_object_waits_where_it_was_held_not_on_a_far_near_lookalike():
     """The annotated object is covered whole (the tracker loses it) while a look-alike that matches at
     0.89 of its first score lies far away (MetaWorld assembly's red peg behind the red arm, whose
     wrist matched at 0.86-0.90). Re-detection asks more of a far match (redetect_far): the point waits
-    where it was held and is on its own object when the cover leaves; without that it jumps for good."""
+    where it was held and is on its own object when the cover leaves; without that it jumps for good.
+    (Not in an episode's first frames, where MetaWorld's stale reset bodies jump far.)"""
     from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 
     def scene(cover=False):
@@ -284,7 +285,7 @@ def test_a_covered_object_waits_where_it_was_held_not_on_a_far_near_lookalike():
     last = {}
     for far in (0.0, 0.15):
         pipe = KeypointPipeline(ann, PipelineSettings(depth="none", redetect_far=far))
-        frames = [scene()] * 2 + [scene(cover=True)] * 6 + [scene()] * 6
+        frames = [scene()] * 8 + [scene(cover=True)] * 6 + [scene()] * 6  # after the episode's first frames
         last[far] = [pipe(f, None, None) for f in frames][-1]
     assert np.abs(last[0.15].points_2d[0] - pts[0]).max() < 1.5 and last[0.15].visible[0]
     assert last[0.0].points_2d[0][0] > 90  # without it the point moved to the look-alike and stayed
