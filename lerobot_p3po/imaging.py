@@ -249,7 +249,7 @@ def build_model(lab: np.ndarray, points: np.ndarray, index: np.ndarray, outline:
     rel = pts - np.array([x0, y0], np.float32)
     ab = roi[..., 1:][mask]
     mean_ab = ab.mean(0)
-    chroma = float(np.linalg.norm(ab, axis=-1).mean())
+    chroma = _chroma(lab, box, mask)
     hue = mean_ab / np.linalg.norm(mean_ab) if chroma >= CHROMATIC_MIN and np.linalg.norm(mean_ab) > 1e-3 else None
     tmpl = channels(roi, hue, chroma)
     return ObjectModel(index, (x0, y0, x1, y1), rel, mask, hue, chroma, tmpl, used)
