@@ -242,8 +242,9 @@ class ClassicalTracker:
         # Each object is learned afresh on each episode's first frame, with the annotation's model's
         # decision on a one-point outline (imaging.build_model): decided again per frame, a peg + wall
         # silhouette a little less grey than on the annotation kept the wall (assembly, RESULTS 28th).
-        ref = None if annotation.image is None else to_lab(annotation.image)
-        self._outline = [None if ref is None else build_model(ref, annotation.points_array, idx).outline
+        # Only one-point objects have that decision: the others are not modelled here.
+        ref = None if annotation.image is None or all(len(i) > 1 for i in self.groups) else to_lab(annotation.image)
+        self._outline = [None if ref is None or len(idx) > 1 else build_model(ref, annotation.points_array, idx).outline
                          for idx in self.groups]
 
     def init(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
