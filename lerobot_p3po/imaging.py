@@ -206,11 +206,16 @@ def _silhouette(lab: np.ndarray, pts: np.ndarray, outline: bool) -> tuple[tuple[
     the points' box each way), so the template holds the object's silhouette, not only the
     neighbourhood of the points."""
     h, w = lab.shape[:2]
+
+    def mask_in(box):
+        x0, y0, x1, y1 = box
+        return salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32), outline,
+                            sides_on_border(box, (h, w)))
+
     x0, y0, x1, y1 = object_roi(pts, (h, w))
     bx0, by0, bx1, by1 = x0, y0, x1, y1
     ext = max(x1 - x0, y1 - y0)
-    mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32), outline,
-                        sides_on_border((x0, y0, x1, y1), (h, w)))
+    mask = mask_in((x0, y0, x1, y1))
     for _ in range(4):
         ys, xs = np.nonzero(mask)
         if not len(xs) or mask.all():
@@ -222,8 +227,7 @@ def _silhouette(lab: np.ndarray, pts: np.ndarray, outline: bool) -> tuple[tuple[
         if (nx0, ny0, nx1, ny1) == (x0, y0, x1, y1):
             break
         x0, y0, x1, y1 = int(nx0), int(ny0), int(nx1), int(ny1)
-        mask = salient_mask(lab[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32), outline,
-                            sides_on_border((x0, y0, x1, y1), (h, w)))
+        mask = mask_in((x0, y0, x1, y1))
     return (x0, y0, x1, y1), mask
 
 

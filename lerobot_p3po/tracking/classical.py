@@ -242,7 +242,8 @@ class ClassicalTracker:
         # Each object is learned afresh on each episode's first frame, with the annotation's model's
         # decision on a one-point outline (imaging.build_model): decided again per frame, a peg + wall
         # silhouette a little less grey than on the annotation kept the wall (assembly, RESULTS 28th).
-        # Only one-point objects have that decision: the others are not modelled here.
+        # Only one-point objects have that decision: the others are not modelled here. Built here, not
+        # taken from the correspondence: the tracker pairs with any correspondence backend (DIFT, DINOv2).
         ref = None if annotation.image is None or all(len(i) > 1 for i in self.groups) else to_lab(annotation.image)
         self._outline = [None if ref is None or len(idx) > 1 else build_model(ref, annotation.points_array, idx).outline
                          for idx in self.groups]
