@@ -166,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tracker", default="classical")
     ap.add_argument("--tracker_options", default="{}", help="tracker options, JSON (default: the tracker's)")
     ap.add_argument("--settle_frames", type=int, default=None, help="pipeline setting (default: the pipeline's)")
+    ap.add_argument("--pipeline", default="{}", help='more pipeline settings, JSON (e.g. {"redetect_held": 0})')
     ap.add_argument("--cache", default="outputs/bench/keypoint_rollouts")
     ap.add_argument("--json", default="outputs/bench/keypoint_quality.json")
     ap.add_argument("--render_only", action="store_true", help="only fill the rollout cache")
@@ -183,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                      landmarks=list(NAMES), image=ref["rgb"][0])
     pipe = KeypointPipeline(ann, PipelineSettings(
         correspondence=a.correspondence, tracker=a.tracker, options={"tracker": json.loads(a.tracker_options)},
-        **({} if a.settle_frames is None else {"settle_frames": a.settle_frames})))
+        **({} if a.settle_frames is None else {"settle_frames": a.settle_frames}), **json.loads(a.pipeline)))
     report = {"command": " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])]), "machine": platform.processor()
               or platform.machine(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "sets": {}}

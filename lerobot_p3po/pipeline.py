@@ -68,6 +68,12 @@ class PipelineSettings:
     # where it was held. Not in an episode's first settle_frames + redetect_every frames, where
     # MetaWorld's stale reset bodies jump far (pick-place's goal sphere). 0: any place alike.
     redetect_far: float = 0.15
+    # ... and none far for an object the tracker still holds at >= `redetect_held` of its first match
+    # (its points covered, the object mostly seen: covered, not lost): it is restarted only within
+    # REDETECT_NEAR of where it is held. MetaWorld plate-slide's black puck, its centre under the
+    # cyan finger, held at 0.58-0.70: the gripper's black wrist band matched at 0.93-0.97 of the puck's
+    # first score, 55 px away, above redetect_far's bar (RESULTS, 30th session). 0: off.
+    redetect_held: float = 0.5
     # Settling: on the `settle_frames` frames after an episode's first the correspondence looks
     # again, and an object it finds farther than SETTLE_JUMP of the image diagonal from where the
     # tracker put it is restarted there (same backends as re-detection). LeRobot's MetaWorld renders
@@ -97,6 +103,9 @@ class PipelineSettings:
                 raise P3POError(f"unknown --{what}={value}: use one of {', '.join(known)}")
         if self.frame not in ("camera", "world"):
             raise P3POError(f"unknown frame '{self.frame}': use camera or world")
+        if not 0.0 <= self.redetect_held <= 1.0:
+            raise P3POError(f"redetect_held={self.redetect_held} must lie in [0, 1] (the share of its first match "
+                            "at which a held object is covered, not lost; 0: off)")
         if self.settle_frames < 0:
             raise P3POError(f"settle_frames={self.settle_frames} must be >= 0 (0: the correspondence on the "
                             "first frame only)")
@@ -148,10 +157,14 @@ class KeypointPipeline:
         its held placement, see PipelineSettings)."""
         s, idx = self.settings, self.tracker.groups[g]
         need = s.redetect_score
-        if far and s.redetect_far > 0 and self._frame > s.settle_frames + s.redetect_every:
+        if far and self._frame > s.settle_frames + s.redetect_every:
             d = float(np.linalg.norm(found[idx] - pts[idx], axis=1).mean())
             sigma = REDETECT_NEAR * float(np.hypot(*rgb.shape[:2]))
-            need += s.redetect_far * (1.0 - np.exp(-0.5 * (d / sigma) ** 2))
+            hold = getattr(self.tracker, "hold", None)
+            if s.redetect_held > 0 and hold is not None and hold[g] >= s.redetect_held and d > sigma:
+                return
+            if s.redetect_far > 0:
+                need += s.redetect_far * (1.0 - np.exp(-0.5 * (d / sigma) ** 2))
         first, now = self._first_scores[g], scores[g]
         if not (np.isfinite(first) and np.isfinite(now) and now >= need * first):
             return

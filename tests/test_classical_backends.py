@@ -291,6 +291,41 @@ def test_a_covered_object_waits_where_it_was_held_not_on_a_far_near_lookalike():
     assert last[0.0].points_2d[0][0] > 90  # without it the point moved to the look-alike and stayed
 
 
+def test_a_held_object_whose_point_stays_covered_is_not_moved_to_a_far_lookalike():
+    """As in the test before last, but the cover stays past `redetect_every` frames, after the episode's
+    first frames (MetaWorld plate-slide's black puck under the cyan finger, beside the gripper's black
+    wrist band). The tracker still holds the object, so re-detection restarts it only near where it is
+    held (redetect_held): the point is on its own object when the cover leaves; without that it moves
+    to the identical look-alike (its match beats redetect_far's bar) and stays."""
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+
+    def scene(cover=False):
+        img = np.full((96, 160, 3), 128, np.uint8)
+        for x in (16, 100):  # the object and its look-alike: red squares with a white dot
+            img[20:56, x : x + 36] = (200, 60, 60)
+            img[24:28, x + 4 : x + 8] = 255
+        if cover:  # a blue block over the dot (the point's patch), a ninth of the square: held at ~0.6
+            img[20:32, 17:29] = (30, 30, 160)
+        return img
+
+    pts = np.array([[22, 26]], np.float32)
+    ann = Annotation(points=pts.tolist(), labels=["corner"], image_size=[96, 160], image=scene())
+    last = {}
+    for held in (0.0, 0.5):
+        pipe = KeypointPipeline(ann, PipelineSettings(depth="none", redetect_held=held))
+        frames = [scene()] * 8 + [scene(cover=True)] * 8 + [scene()] * 4
+        out, held_ok = [], []
+        for f in frames:
+            out.append(pipe(f, None, None))
+            held_ok.append(not pipe.tracker.lost[0])
+        assert not out[10].visible[0] and all(held_ok)  # a covered point, its object still held
+        last[held] = out[-1]
+    assert np.abs(last[0.5].points_2d[0] - pts[0]).max() < 1.5 and last[0.5].visible[0]
+    assert last[0.0].points_2d[0][0] > 90  # without it the point moved to the look-alike and stayed
+    with pytest.raises(P3POError, match="redetect_held"):
+        PipelineSettings(redetect_held=1.5).validate()
+
+
 def test_settle_frames_find_an_object_that_jumps_after_the_first_frame():
     """LeRobot's MetaWorld reset frame draws a peg where the previous episode had it; from the next
     frame on it stands 24 px away. The tracker alone stays behind until re-detection looks again

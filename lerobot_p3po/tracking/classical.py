@@ -272,6 +272,12 @@ class ClassicalTracker:
         self.patch_score = np.zeros(self.num_points, np.float32)
         return self.visible.copy()
 
+    @property
+    def hold(self) -> np.ndarray:
+        """Per group, how well it is held where it is placed: its last match as a share of its first
+        (0 once lost). The pipeline's re-detection reads it."""
+        return np.array([0.0 if self.lost[g] else o.share for g, o in enumerate(self._objects)], np.float32)
+
     def relocate(self, image: np.ndarray, points: np.ndarray, group: int) -> None:
         """Restarts group `group` (an index into `groups`) at `points` (its points, (k, 2)) in this
         frame: its appearance is learned afresh there (the pipeline's re-detection of a lost object)."""
