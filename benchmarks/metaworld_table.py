@@ -98,8 +98,9 @@ def plot_success(groups: list[str], methods: dict[str, str], cells: dict, figure
     ax.set_xticks(range(len(groups)), groups, fontsize=fontsize)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success (95% Wilson)")
-    # above the axes, in one row: inside, it hides the bars of the last groups
-    ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=len(methods), frameon=False)
+    # above the axes (inside, it hides the bars of the last groups), at most 3 a row: one row of many
+    # long labels is wider than the axes and shrinks them in the saved figure
+    ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=min(3, len(methods)), frameon=False)
     fig.tight_layout()
     figure.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(figure, dpi=120, bbox_inches="tight")
@@ -142,8 +143,9 @@ def main() -> None:
     done = [(t, m) for t in tasks for m in METHODS if rows[t][m] is not None]
     if not done:
         return
-    plot_success([t.removesuffix("-v3") for t in tasks], METHODS,
-                 {(t.removesuffix("-v3"), m): rows[t][m] for t in tasks for m in METHODS}, args.figure)
+    name = {t: t.removesuffix("-v3").replace("-topdown", "\ntopdown") for t in tasks}  # labels that fit
+    plot_success([name[t] for t in tasks], METHODS, {(name[t], m): rows[t][m] for t in tasks for m in METHODS},
+                 args.figure)
 
 
 if __name__ == "__main__":
