@@ -28,10 +28,14 @@ def expected_files(tree: Path) -> set[str]:
 
 
 def test_wheel_holds_every_module_and_the_page(tmp_path):
-    # A copy of the tracked tree: the build writes build/ and *.egg-info, which the checkout keeps out of.
+    # A copy of the tracked files the build reads (the build writes build/ and *.egg-info, which the checkout
+    # keeps out of): pyproject, the README it names, the package folders.
     src = tmp_path / "src"
-    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
-    for f in files:
+    files = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    needed = {"pyproject.toml", "README.md", *SOURCES.values()}
+    for f in filter(None, files.split("\0")):
+        if f.split("/", 1)[0] not in needed:
+            continue
         (src / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / f, src / f)
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", str(src),
