@@ -235,20 +235,27 @@ def test_a_recoloured_object_is_found_near_where_it_was_not_on_a_far_lookalike()
     assert np.abs(found - (pts + [6, 4])).max() < 1.5, found
 
 
+def square_and_lookalike(cover: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """The object and its look-alike: red squares with a white dot, on grey; `cover` (y0, y1, x0, x1): a
+    blue block over the object's dot (the point's patch)."""
+    img = np.full((96, 160, 3), 128, np.uint8)
+    for x in (16, 100):
+        img[20:56, x : x + 36] = (200, 60, 60)
+        img[24:28, x + 4 : x + 8] = 255
+    if cover is not None:
+        y0, y1, x0, x1 = cover
+        img[y0:y1, x0:x1] = (30, 30, 160)
+    return img
+
+
 def test_redetection_waits_while_an_object_it_still_places_has_its_points_covered():
     """A thing passes in front of the point of an object the tracker still places (its template is
     mostly seen), beside a look-alike. The pipeline does not re-detect at once (the correspondence
     would pick the uncovered look-alike): the point is back on its own object when the cover leaves."""
     from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 
-    def scene(cover=False):
-        img = np.full((96, 160, 3), 128, np.uint8)
-        for x in (16, 100):  # the object and its look-alike: red squares with a white dot
-            img[20:56, x : x + 36] = (200, 60, 60)
-            img[24:28, x + 4 : x + 8] = 255
-        if cover:  # a blue block over the dot (the point's patch), a fifth of the square
-            img[16:36, 14:32] = (30, 30, 160)
-        return img
+    def scene(cover=False):  # the block over the dot is a fifth of the square
+        return square_and_lookalike((16, 36, 14, 32) if cover else None)
 
     pts = np.array([[22, 26]], np.float32)
     ann = Annotation(points=pts.tolist(), labels=["corner"], image_size=[96, 160], image=scene())
@@ -299,14 +306,8 @@ def test_a_held_object_whose_point_stays_covered_is_not_moved_to_a_far_lookalike
     to the identical look-alike (its match beats redetect_far's bar) and stays."""
     from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 
-    def scene(cover=False):
-        img = np.full((96, 160, 3), 128, np.uint8)
-        for x in (16, 100):  # the object and its look-alike: red squares with a white dot
-            img[20:56, x : x + 36] = (200, 60, 60)
-            img[24:28, x + 4 : x + 8] = 255
-        if cover:  # a blue block over the dot (the point's patch), a ninth of the square: held at ~0.6
-            img[20:32, 17:29] = (30, 30, 160)
-        return img
+    def scene(cover=False):  # the block over the dot is a ninth of the square: the object held at ~0.6
+        return square_and_lookalike((20, 32, 17, 29) if cover else None)
 
     pts = np.array([[22, 26]], np.float32)
     ann = Annotation(points=pts.tolist(), labels=["corner"], image_size=[96, 160], image=scene())
