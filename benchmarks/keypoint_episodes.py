@@ -3,7 +3,7 @@ trying pipeline settings without propagating (and writing) the whole dataset.
 
     python benchmarks/keypoint_episodes.py benchmarks/out/mw/door-open-v3/stock \
         benchmarks/out/mw/door-open-v3/annotation_stock.json --episodes 0,1,2,3 \
-        [--settle_frames 1] [--tracker_options '{"motion_prior": 0.5}']
+        [--settle_frames 1] [--tracker_options '{"motion_prior": 0.5}'] [--pipeline '{"redetect_far": 0}']
 
 Prints, per episode and annotated point, the median pixel error and the share within 8 px on the
 frames where the ground-truth landmark is visible (the dataset's `observation.landmarks_*`
@@ -32,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", default="0,1,2,3")
     ap.add_argument("--settle_frames", type=int, default=None, help="pipeline setting (default: the pipeline's)")
     ap.add_argument("--tracker_options", default="{}", help="tracker options, JSON (default: the tracker's)")
+    ap.add_argument("--pipeline", default="{}", help="PipelineSettings fields, JSON (default: the pipeline's)")
     a = ap.parse_args(argv)
     ds = LeRobotDataset("local/probe", root=a.root)
     ann = Annotation.load(a.annotation)
@@ -40,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     names = ds.meta.features[LANDMARKS_VISIBLE]["names"]
     cols = [names.index(n) for n in ann.landmarks]
     gt = read_columns(ds.root, [LANDMARKS_PX, LANDMARKS_VISIBLE, "episode_index", "frame_index"])
-    extra = {} if a.settle_frames is None else {"settle_frames": a.settle_frames}
+    extra = json.loads(a.pipeline) | ({} if a.settle_frames is None else {"settle_frames": a.settle_frames})
     pipe = KeypointPipeline(ann, PipelineSettings(depth="none", options={"tracker": json.loads(a.tracker_options)},
                                                   **extra))
     for ep in (int(e) for e in a.episodes.split(",")):

@@ -66,7 +66,10 @@ class PipelineSettings:
     # best match in the image is something else (MetaWorld assembly's red peg behind the red arm: the
     # arm's wrist, 43 px away, at 0.86-0.90 of the peg's first score), and once uncovered it is found
     # where it was held. Not in an episode's first settle_frames + redetect_every frames, where
-    # MetaWorld's stale reset bodies jump far (pick-place's goal sphere). 0: any place alike.
+    # MetaWorld's stale reset bodies jump far (pick-place's goal sphere). The distance counts beyond
+    # the object's reach: its speed when last seen times the frames since, so a thing lost while it
+    # moved is taken where it went (MetaWorld door-open's finger pads, lost as the hand swings the
+    # door at 7-14 px a frame, found again 40-190 px on at 0.8-0.9), a still one where it was. 0: any place alike.
     redetect_far: float = 0.15
     # ... and none far for an object the tracker still holds at >= `redetect_held` of its first match
     # (its points covered, the object mostly seen: covered, not lost): it is restarted only within
@@ -164,7 +167,8 @@ class KeypointPipeline:
             if s.redetect_held > 0 and hold is not None and hold[g] >= s.redetect_held and d > sigma:
                 return
             if s.redetect_far > 0:
-                need += s.redetect_far * (1.0 - np.exp(-0.5 * (d / sigma) ** 2))
+                beyond = max(0.0, d - self._speed[g] * self._lost[g])  # past where its last speed could take it
+                need += s.redetect_far * (1.0 - np.exp(-0.5 * (beyond / sigma) ** 2))
         first, now = self._first_scores[g], scores[g]
         if not (np.isfinite(first) and np.isfinite(now) and now >= need * first):
             return
@@ -187,6 +191,10 @@ class KeypointPipeline:
         groups = self.tracker.groups
         for g, idx in enumerate(groups):
             self._lost[g] = self._lost[g] + 1 if not vis[idx].any() else 0
+            if not self._lost[g]:  # seen: its speed (px a frame, smoothed over ~2 frames), kept while unseen
+                centre = pts[idx].mean(axis=0)
+                self._speed[g] = 0.5 * self._speed[g] + 0.5 * float(np.linalg.norm(centre - self._centre[g]))
+                self._centre[g] = centre
         # Due: an object the tracker says it lost (could not place) at once, then every `every` frames;
         # one it still places with all its points hidden only after `every` such frames: an occlusion,
         # or a part whose look changes (a finger swinging out from behind the palm), usually passes,
@@ -253,6 +261,8 @@ class KeypointPipeline:
             if self._redetect:
                 self._first_scores = list(self.correspondence.last_scores)
                 self._lost = [0] * len(self.tracker.groups)
+                self._speed = [0.0] * len(self.tracker.groups)  # each object's speed when last seen
+                self._centre = [pts[idx].mean(axis=0) for idx in self.tracker.groups]  # ... and its place then
         else:
             pts, vis = self.tracker.track(rgb)
             pts = np.asarray(pts, dtype=np.float32).reshape(-1, 2).copy()

@@ -298,6 +298,33 @@ def test_a_covered_object_waits_where_it_was_held_not_on_a_far_near_lookalike():
     assert last[0.0].points_2d[0][0] > 90  # without it the point moved to the look-alike and stayed
 
 
+def test_an_object_lost_while_it_moves_is_found_again_where_it_went():
+    """A square moving 4 px a frame vanishes for 10 frames and comes back blurred (it matches at 0.86 of
+    its first score), 44 px from where the tracker lost it (MetaWorld door-open's finger pads, lost as the
+    hand swings the door). redetect_far counts the distance beyond what the object's last speed covers
+    in the frames since: the point is on it again; measured from where it was lost, its bar (0.95) kept
+    the point behind for good."""
+    import cv2
+
+    from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+
+    def scene(x, shown=True, blurred=False):
+        img = np.full((96, 160, 3), 128, np.uint8)
+        if shown:
+            square = np.full((36, 36, 3), (200, 60, 60), np.uint8)
+            square[4:8, 4:8] = 255
+            img[20:56, x : x + 36] = cv2.GaussianBlur(square, (0, 0), 2.0) if blurred else square
+        return img
+
+    pts = np.array([[22, 26]], np.float32)
+    ann = Annotation(points=pts.tolist(), labels=["corner"], image_size=[96, 160], image=scene(16))
+    pipe = KeypointPipeline(ann, PipelineSettings(depth="none"))
+    xs = range(16, 16 + 4 * 24, 4)
+    out = [pipe(scene(x, shown=not 10 <= t < 20, blurred=t >= 20), None, None) for t, x in enumerate(xs)]
+    assert not out[15].visible[0] and pipe.settings.redetect_far > 0
+    assert np.abs(out[-1].points_2d[0] - (pts[0] + [xs[-1] - 16, 0])).max() < 1.5 and out[-1].visible[0]
+
+
 def test_a_held_object_whose_point_stays_covered_is_not_moved_to_a_far_lookalike():
     """As in the test before last, but the cover stays past `redetect_every` frames, after the episode's
     first frames (MetaWorld plate-slide's black puck under the cyan finger, beside the gripper's black
