@@ -326,11 +326,12 @@ def test_an_object_lost_while_it_moves_is_found_again_where_it_went():
 
 
 def test_a_held_object_whose_point_stays_covered_is_not_moved_to_a_far_lookalike():
-    """As in the test before last, but the cover stays past `redetect_every` frames, after the episode's
-    first frames (MetaWorld plate-slide's black puck under the cyan finger, beside the gripper's black
-    wrist band). The tracker still holds the object, so re-detection restarts it only near where it is
-    held (redetect_held): the point is on its own object when the cover leaves; without that it moves
-    to the identical look-alike (its match beats redetect_far's bar) and stays."""
+    """As in `test_redetection_waits_while_an_object_it_still_places_has_its_points_covered`, but the cover
+    stays past `redetect_every` frames, after the episode's first frames (MetaWorld plate-slide's black
+    puck under the cyan finger, beside the gripper's black wrist band). The tracker still holds the
+    object, so re-detection restarts it only near where it is held (redetect_held): the point is on its
+    own object when the cover leaves; without that it moves to the identical look-alike (its match beats
+    redetect_far's bar) and stays."""
     from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 
     def scene(cover=False):  # the block over the dot is a ninth of the square: the object held at ~0.6
