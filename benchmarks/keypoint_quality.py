@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                      landmarks=list(NAMES), image=ref["rgb"][0])
     pipe = KeypointPipeline(ann, PipelineSettings(
         correspondence=a.correspondence, tracker=a.tracker, options={"tracker": json.loads(a.tracker_options)},
-        **({} if a.settle_frames is None else {"settle_frames": a.settle_frames}), **json.loads(a.pipeline)))
+        **json.loads(a.pipeline) | ({} if a.settle_frames is None else {"settle_frames": a.settle_frames})))
     report = {"command": " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])]), "machine": platform.processor()
               or platform.machine(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "sets": {}}
