@@ -199,6 +199,35 @@ def _eval_one(ckpt: Path, out: Path, env_flags: list[str]) -> dict:
     return json.loads((out / "eval_info.json").read_text())["overall"]
 
 
+def _rollout_briefly(ckpt: Path, steps: int) -> torch.Tensor:
+    """lerobot-eval's own pieces (LeRobot's env, policy and processor factories, its rollout loop) on
+    LeRobot's stock env for one episode cut at `steps`; its actions. LeRobot's MetaWorld wrapper fixes
+    every episode at 500 steps whatever --env.episode_length says (135 s at 480 px with online keypoints
+    here), so the stock env is not run through the CLI; the depth variant's test below is."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.envs.configs import MetaworldEnv
+    from lerobot.envs.factory import make_env, make_env_pre_post_processors
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import rollout
+
+    import lerobot_policy_p3po  # noqa: F401  (registers p3po, as lerobot-eval's plugin discovery does)
+
+    cfg = PreTrainedConfig.from_pretrained(ckpt)
+    cfg.pretrained_path, cfg.device = ckpt, "cpu"
+    env_cfg = MetaworldEnv(task=TASK)
+    vec = make_env(env_cfg, n_envs=1)[TASK][0]
+    try:
+        vec.set_attr("_max_episode_steps", steps)  # the rollout loop's bound (env.call("_max_episode_steps"))
+        policy = make_policy(cfg=cfg, env_cfg=env_cfg).eval()
+        pre, post = make_pre_post_processors(policy_cfg=cfg, pretrained_path=str(ckpt),
+                                             preprocessor_overrides={"device_processor": {"device": "cpu"}})
+        env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
+        with torch.no_grad():
+            return rollout(vec, policy, env_pre, env_post, pre, post, seeds=[0])["action"]
+    finally:
+        vec.close()
+
+
 @pytest.mark.slow
 def test_2d_p3po_trains_and_evaluates_on_lerobots_stock_env(stock, tmp_path):
     """Keypoints with --depth=none are pixels (z = 0); the policy computes them online from the stock
@@ -209,8 +238,8 @@ def test_2d_p3po_trains_and_evaluates_on_lerobots_stock_env(stock, tmp_path):
     assert (xyz[..., 2] == 0).all() and xyz[..., :2].max() > 200  # pixels of the 480 px image
     cfg = json.loads((ckpt / "config.json").read_text())
     assert cfg["pipeline"]["depth"] == "none" and cfg["history_stride"] == 27  # 3 s at 80 fps
-    overall = _eval_one(ckpt, tmp_path / "eval", ["--env.type=metaworld"])
-    assert overall["n_episodes"] == 1
+    actions = _rollout_briefly(ckpt, steps=30)  # lerobot-eval's loop on LeRobot's own env, 30 steps
+    assert actions.shape == (1, 30, 4) and torch.isfinite(actions).all()
 
 
 @pytest.mark.slow
