@@ -18,7 +18,8 @@ OUT=${BENCH_OUT:-benchmarks/out/baselines}
 DATA=${BASELINE_DATA:-benchmarks/out/baselines}  # the 96 px demonstrations, shared by every training seed
 METHODS=${METHODS:-act}
 # About 2 h of training each (the budget), from the rates measured here: ACT 3.4 steps/s,
-# Diffusion 0.85 s a step (batch 32, bf16 autocast; 1.1 s in fp32).
+# Diffusion 0.85 s a step (batch 32, bf16 autocast; 1.1 s in fp32). act_rgbd runs ~1 step/s (two cameras
+# through the backbone: 24000 steps are ~7 h here; the 32nd session evaluated 5000, STEPS=15000).
 steps() { case $1 in act|act_rgbd) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
 save() { case $1 in act|act_rgbd) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
 CURVE_EPISODES=${CURVE_EPISODES:-10}
