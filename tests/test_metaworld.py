@@ -4,6 +4,7 @@ MetaWorld's scripted experts, which the recorder will use, solve it."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -222,7 +223,8 @@ def _rollout_briefly(ckpt: Path, steps: int) -> torch.Tensor:
         pre, post = make_pre_post_processors(policy_cfg=cfg, pretrained_path=str(ckpt),
                                              preprocessor_overrides={"device_processor": {"device": "cpu"}})
         env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
-        with torch.no_grad():
+        amp = torch.autocast(device_type="cpu") if cfg.use_amp else contextlib.nullcontext()  # as lerobot-eval
+        with torch.no_grad(), amp:
             return rollout(vec, policy, env_pre, env_post, pre, post, seeds=[0])["action"]
     finally:
         vec.close()
