@@ -13,9 +13,13 @@ setup:
 demo: setup
 	$(PY) examples/demo.py --output_dir=$(DEMO_DIR)
 
+# Two pytest workers, one file each at a time (the module fixtures are recorded once), one thread each:
+# most of the suite is single-threaded (command-line starts importing LeRobot, MuJoCo, tracking), and two
+# 2-thread torch jobs on two cores slow each other several times over (benchmarks/RESULTS.md).
+TEST_WORKERS ?= 2
 test: setup
 	.venv/bin/ruff check .
-	$(PY) -m pytest -q tests
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
 lint: setup
 	.venv/bin/ruff check .

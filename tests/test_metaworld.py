@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from helpers import BIN, run, run_ok
+from helpers import BIN, cli_in_process, run, run_ok
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_p3po.errors import P3POError
@@ -151,8 +151,8 @@ def test_depth_variant_renders_its_reset_frame_after_the_kinematics():
     (["--env.type=metaworld_rgbd", "--env.task=metaworld-fly-v3"], "unknown MetaWorld task 'metaworld-fly-v3'"),
     (["--env.type=metaworld", "--env.task=metaworld-push-v2"], "unknown MetaWorld task 'metaworld-push-v2'"),
 ])
-def test_unknown_task_is_one_line(tmp_path, args, message):
-    r = run([BIN / "lerobot-p3po", "record", *args, f"--dataset.root={tmp_path / 'x'}", "--num_episodes=1"])
+def test_unknown_task_is_one_line(tmp_path, capfd, args, message):
+    r = cli_in_process(capfd, ["record", *args, f"--dataset.root={tmp_path / 'x'}", "--num_episodes=1"])
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr[-2000:]
     assert not (tmp_path / "x").exists()

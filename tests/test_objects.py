@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from helpers import BIN, run
+from helpers import BIN, cli_in_process, run
 from lerobot_p3po.sims.xarm.env import LANDMARK_NAMES, XarmLiftEnv
 from lerobot_p3po.sims.xarm.expert import run_expert_episode
 from lerobot_p3po.sims.xarm.objects import SHAPES, make_shape
@@ -127,10 +127,10 @@ def test_expert_turns_to_the_grasp_axis_and_lifts_every_shape(name):
     ("--env.cube_half_size=0.2", "impossible for the gripper"),
     ("--env.object_yaw_range=200", "object_yaw_range=200.0 degrees: use 0-180"),
 ])
-def test_bad_object_flags_are_one_line(tmp_path, flag, message):
+def test_bad_object_flags_are_one_line(tmp_path, capfd, flag, message):
     extra = ["--env.object=box"] if "box_half" in flag else []
-    r = run([BIN / "lerobot-p3po", "record", "--env.type=xarm", *extra, flag,
-             f"--dataset.root={tmp_path / 'x'}", "--num_episodes=1"])
+    r = cli_in_process(capfd, ["record", "--env.type=xarm", *extra, flag, f"--dataset.root={tmp_path / 'x'}",
+                               "--num_episodes=1"])
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr[-2000:]
     assert not (tmp_path / "x").exists()
@@ -215,9 +215,9 @@ def test_a_large_target_finds_room_beside_an_object_near_the_spawn_edge():
     (["--env.task=XarmPlace-v0", "--env.target_radius=0.01"], "target_radius=0.01 m: use"),
     (["--env.task=XarmPush-v0"], "unknown xArm task 'XarmPush-v0'"),
 ])
-def test_bad_place_flags_are_one_line(tmp_path, flags, message):
-    r = run([BIN / "lerobot-p3po", "record", "--env.type=xarm", *flags, f"--dataset.root={tmp_path / 'x'}",
-             "--num_episodes=1"])
+def test_bad_place_flags_are_one_line(tmp_path, capfd, flags, message):
+    r = cli_in_process(capfd, ["record", "--env.type=xarm", *flags, f"--dataset.root={tmp_path / 'x'}",
+                               "--num_episodes=1"])
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr[-2000:]
 

@@ -10,7 +10,7 @@ import pytest
 
 from lerobot_p3po.sims.xarm import LANDMARK_NAMES
 
-from helpers import BIN
+from helpers import BIN, cli_in_process
 from helpers import run as run_cli
 
 
@@ -87,17 +87,17 @@ def test_record_refuses_to_overwrite(recorded):
     ]
 
 
-def test_record_bad_variant_is_one_line(tmp_path):
-    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", f"--dataset.root={tmp_path / 'x'}",
-             "--env.cube_half_size=0.5", "--num_episodes=1"], cwd=tmp_path)
+def test_record_bad_variant_is_one_line(tmp_path, capfd):
+    def record(*flags):
+        return cli_in_process(capfd, ["record", "--env.type=xarm", f"--dataset.root={tmp_path / 'x'}", *flags])
+
+    r = record("--env.cube_half_size=0.5", "--num_episodes=1")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "cube_half_size" in r.stderr and not (tmp_path / "x").exists()
-    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", f"--dataset.root={tmp_path / 'x'}",
-             "--num_workers=0"], cwd=tmp_path)
+    r = record("--num_workers=0")
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         "error: --num_workers and --seed_stride must be at least 1"]
-    r = run([str(BIN / "lerobot-p3po"), "record", "--env.type=xarm", f"--dataset.root={tmp_path / 'x'}",
-             "--env.depth_image=true", "--num_episodes=1"], cwd=tmp_path)
+    r = record("--env.depth_image=true", "--num_episodes=1")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "--env.depth_image=true is a view for image policies" in r.stderr and not (tmp_path / "x").exists()
 
