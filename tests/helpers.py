@@ -36,7 +36,7 @@ def run_ok(cmd: list[str], timeout: float = 300, env: dict | None = None) -> sub
 
 def cli_in_process(capfd, argv: list) -> subprocess.CompletedProcess:
     """`lerobot-p3po ARGV` in this process: `lerobot_p3po.cli.main`, what the console script calls. For the
-    bad-input paths, where a new process would spend its 8-20 s importing LeRobot before the one-line error;
+    bad-input paths, where a new process would spend its 6-20 s importing LeRobot before the one-line error;
     `capfd` captures at the file descriptors, so whatever a library prints counts too. The console script
     itself is run for real by test_record's `test_bad_flags_are_one_line`."""
     from lerobot_p3po import cli
