@@ -68,6 +68,29 @@ def test_an_object_list_draws_one_shape_per_episode_by_seed():
     assert again == drawn[3]
 
 
+def test_object_scales_draw_several_sized_instances_that_the_expert_lifts():
+    """`--env.object_scales`: each episode draws a size factor too; the sim's geometry and its landmarks
+    follow the drawn size, a seed always gives the same instance, and the expert lifts the smallest."""
+    env = XarmLiftEnv(object="[cube,box]", object_scales=[0.75, 1.1], render_depth=False)
+    try:
+        drawn = {}
+        for seed in range(12):
+            env.reset(seed=seed)
+            top = env.landmarks_world()[LANDMARK_NAMES.index("object_top_center")]
+            drawn[seed] = (env.shape.name, round(env.shape.half_height, 5))
+            # The top centre landmark sits on the drawn instance's top (the table top + its height).
+            assert top[2] - env.object_pos[2] == pytest.approx(env.shape.half_height, abs=2e-3)
+        env.reset(seed=5)
+        assert (env.shape.name, round(env.shape.half_height, 5)) == drawn[5]
+        small = next(s for s, (n, h) in drawn.items() if n == "box" and h == round(0.75 * 0.8 * 0.035, 5))
+        ok, _ = run_expert_episode(env, seed=small, max_steps=250)
+        assert ok
+    finally:
+        env.close()
+    heights = {h for _, h in drawn.values()}
+    assert heights == {round(f * k * 0.035, 5) for f in (1.0, 0.8) for k in (0.75, 1.1)}
+
+
 def test_yaw_range_turns_the_object_and_its_corners():
     env = XarmLiftEnv(object="box", object_yaw_range=90, render_depth=False)
     try:
@@ -126,6 +149,8 @@ def test_expert_turns_to_the_grasp_axis_and_lifts_every_shape(name):
     ("--env.box_half_sizes=[0.05,-0.02,0.03]", "must be 3 positive numbers"),
     ("--env.cube_half_size=0.2", "impossible for the gripper"),
     ("--env.object_yaw_range=200", "object_yaw_range=200.0 degrees: use 0-180"),
+    ("--env.object_scales=[1,-0.5]", "give positive size factors"),
+    ("--env.object_scales=[1,1.5]", "--env.object_scales=1.5: cube: half width 0.053 m across the fingers"),
 ])
 def test_bad_object_flags_are_one_line(tmp_path, capfd, flag, message):
     extra = ["--env.object=box"] if "box_half" in flag else []

@@ -44,6 +44,9 @@ class XarmEnv(EnvConfig):
     object: str = "cube"  # cube | box | cylinder | prism | capsule
     cube_rgba: list[float] | None = None  # the object's [r, g, b, a] in [0, 1], any shape; None = teal
     cube_half_size: float | None = None  # the object's size scale (m, a cube's half edge); None = 0.035
+    # Several instances of each shape: every episode also draws a size factor from this list
+    # ('[0.8,1,1.2]': every size flag times 0.8, 1 or 1.2); None = 1 only.
+    object_scales: list[float] | None = None
     box_half_sizes: list[float] | None = None  # box: [x, y, z] half sizes (m); y is across the fingers
     cylinder_radius: float | None = None  # cylinder (m); None = 0.8 x cube_half_size
     cylinder_half_height: float | None = None  # cylinder (m); None = cube_half_size
@@ -124,6 +127,7 @@ class XarmEnv(EnvConfig):
             "cube_rgba": self.cube_rgba,
             "cube_half_size": self.cube_half_size,
             "object": self.object,
+            "object_scales": self.object_scales,
             "box_half_sizes": self.box_half_sizes,
             "cylinder_radius": self.cylinder_radius,
             "cylinder_half_height": self.cylinder_half_height,

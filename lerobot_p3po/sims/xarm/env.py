@@ -43,7 +43,7 @@ import numpy as np
 from lerobot_p3po import geometry
 from lerobot_p3po.cameras import camera_key, keys_of
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.sims.xarm.objects import ObjectShape, grasp_yaw, make_shape, parse_objects, yaw_quat
+from lerobot_p3po.sims.xarm.objects import ObjectShape, grasp_yaw, make_shapes, parse_objects, parse_scales, yaw_quat
 from lerobot_p3po.sims.xarm.config import CAMERAS
 from lerobot_p3po.sims.xarm.scene import (
     CUBE_DEFAULT_XY,
@@ -111,6 +111,7 @@ class XarmLiftEnv(gym.Env):
         cube_rgba: tuple[float, ...] | list[float] | None = None,
         cube_half_size: float | None = None,
         object: str | list[str] = "cube",
+        object_scales: list[float] | None = None,
         box_half_sizes: list[float] | None = None,
         cylinder_radius: float | None = None,
         cylinder_half_height: float | None = None,
@@ -135,16 +136,16 @@ class XarmLiftEnv(gym.Env):
         if distractor_rgba:
             variants["distractor_rgba"] = tuple(tuple(float(x) for x in c) for c in distractor_rgba)
         half = 0.035 if cube_half_size is None else float(cube_half_size)
-        self.shapes = tuple(make_shape(n, half, box_half_sizes, cylinder_radius, cylinder_half_height)
-                            for n in parse_objects(object))
+        self.shapes = make_shapes(parse_objects(object), parse_scales(object_scales), half, box_half_sizes,
+                                  cylinder_radius, cylinder_half_height)
         if not 0.0 <= cube_xy_range <= 0.15:
             raise SceneError(f"cube_xy_range={cube_xy_range} m leaves the table's reach: use 0-0.15")
         if not 0.0 <= object_yaw_range <= 180.0:
             raise SceneError(f"object_yaw_range={object_yaw_range} degrees: use 0-180")
-        # One compiled scene per shape (each holds exactly one object), built when first drawn.
+        # One compiled scene per shape and size (each holds exactly one object), built when first drawn.
         self._base_opts = SceneOptions(**variants, shape=self.shapes[0])
-        self._scenes: dict[str, tuple] = {}
-        self._tips: dict[str, tuple] = {}
+        self._scenes: dict[tuple, tuple] = {}
+        self._tips: dict[tuple, tuple] = {}
         self.object_yaw_range = float(object_yaw_range)
         self.control_yaw = bool(control_yaw)
         self.render_mode = render_mode
@@ -194,7 +195,7 @@ class XarmLiftEnv(gym.Env):
     def _use_scene(self, shape: ObjectShape) -> None:
         """Switches to the compiled scene holding `shape` (compiled, and its ids read, once)."""
         opts = dataclasses.replace(self._base_opts, shape=shape)
-        if shape.name not in self._scenes:
+        if shape.key not in self._scenes:
             model = build_model(opts)
             # The mocap weld must hold link7 exactly at the mocap pose (zero relative pose), as
             # gym-xarm's mocap.reset does; the compiled default keeps the MJCF's initial offset.
@@ -203,10 +204,10 @@ class XarmLiftEnv(gym.Env):
                 model.eq_data[i, 6:10] = [1.0, 0.0, 0.0, 0.0]
             data = mujoco.MjData(model)
             mujoco.mj_forward(model, data)  # camera pose etc. are valid before the first reset
-            self._scenes[shape.name] = (model, data, None)
+            self._scenes[shape.key] = (model, data, None)
         if hasattr(self, "shape"):  # keep the current scene's renderer with it
-            self._scenes[self.shape.name] = (self.model, self.data, self._renderer)
-        self.model, self.data, self._renderer = self._scenes[shape.name]
+            self._scenes[self.shape.key] = (self.model, self.data, self._renderer)
+        self.model, self.data, self._renderer = self._scenes[shape.key]
         self.shape, self.opts = shape, opts
         m = self.model
         self._cam_ids = [m.camera(CAMERAS[c]).id for c in self.cameras]
@@ -219,9 +220,9 @@ class XarmLiftEnv(gym.Env):
         self._welded_body = m.body("link7").id
         self._finger_joint = m.joint("right_outer_knuckle_joint")
         self._distractor_joints = [m.joint(f"distractor{i}_joint") for i in range(self.opts.num_distractors)]
-        if shape.name not in self._tips:  # chosen on the scene's rest pose, once: not where it was left
-            self._tips[shape.name] = self._finger_surface_points()
-        self._tip_bodies, self._tip_local = self._tips[shape.name]
+        if shape.key not in self._tips:  # chosen on the scene's rest pose, once: not where it was left
+            self._tips[shape.key] = self._finger_surface_points()
+        self._tip_bodies, self._tip_local = self._tips[shape.key]
 
     # ---- state ---------------------------------------------------------------------------------
     @property
@@ -457,11 +458,11 @@ class XarmLiftEnv(gym.Env):
         return obs, float(success), success, False, {"is_success": success}
 
     def close(self):
-        self._scenes[self.shape.name] = (self.model, self.data, self._renderer)
-        for name, (model, data, renderer) in self._scenes.items():
+        self._scenes[self.shape.key] = (self.model, self.data, self._renderer)
+        for key, (model, data, renderer) in self._scenes.items():
             if renderer is not None:
                 renderer.close()
-            self._scenes[name] = (model, data, None)
+            self._scenes[key] = (model, data, None)
         self._renderer = None
 
 

@@ -49,6 +49,11 @@ class ObjectShape:
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # geom in the body frame
 
     @property
+    def key(self) -> tuple:
+        """Tells apart the scenes of one shape at several sizes (`--env.object_scales`)."""
+        return self.name, self.half_height, self.grasp_half_width, self.half_length
+
+    @property
     def footprint_radius(self) -> float:
         """Radius of the circle the shape covers on the table, at any yaw."""
         return float(np.hypot(self.half_length, self.grasp_half_width))
@@ -112,6 +117,39 @@ def make_shape(name: str, half_size: float = 0.035, box_half_sizes=None, cylinde
     else:
         raise SceneError(f"unknown object {name!r}: use one of {', '.join(SHAPES)} (or a list, '[cube,box]')")
     return shape.validate()
+
+
+def parse_scales(value) -> tuple[float, ...]:
+    """`--env.object_scales='[0.8,1,1.2]'` -> the size factors each episode draws one from (None: 1)."""
+    if value is None:
+        return (1.0,)
+    try:
+        scales = [float(v) for v in (value.strip().strip("[]").split(",") if isinstance(value, str) else value)]
+    except (TypeError, ValueError):
+        scales = []
+    if not scales or min(scales) <= 0:
+        raise SceneError(f"object_scales={value!r}: give positive size factors, e.g. '[0.8,1,1.2]'")
+    return tuple(dict.fromkeys(scales))
+
+
+def make_shapes(names, scales, half_size: float = 0.035, box_half_sizes=None, cylinder_radius=None,
+                cylinder_half_height=None) -> tuple[ObjectShape, ...]:
+    """Every (shape, size factor) an episode may draw: each shape's sizes (its flags, or the defaults
+    of `half_size`) times each factor, validated for the gripper."""
+    def scaled(v, k):
+        return None if v is None else (np.asarray(v, float) * k).tolist()
+
+    shapes = []
+    for name in names:
+        for k in scales:
+            try:
+                shapes.append(make_shape(name, half_size * k, scaled(box_half_sizes, k), scaled(cylinder_radius, k),
+                                         scaled(cylinder_half_height, k)))
+            except SceneError as e:
+                if k == 1.0:
+                    raise
+                raise SceneError(f"--env.object_scales={k:g}: {e}") from None
+    return tuple(shapes)
 
 
 def parse_objects(value) -> tuple[str, ...]:
