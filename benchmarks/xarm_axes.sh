@@ -27,6 +27,9 @@ METHODS=${METHODS:-p3po_arm oracle}
 declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false")
 declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
+# RECORD_EXTRA: flags for the demonstrations only (the training set's variation, e.g. several instances:
+# RECORD_EXTRA='--env.object_scales=[0.8,1,1.2]'); the evaluation cells keep the task's flags.
+read -r -a RECORD_EXTRA <<< "${RECORD_EXTRA:-}"
 # CONDITIONS=name,name runs only those cells (e.g. a task's cells over two processes, OMP_NUM_THREADS=1 each;
 # CONDITIONS=none: the trainings only).
 CONDITIONS=${CONDITIONS:-}
@@ -66,7 +69,7 @@ for task in $TASKS; do
   mkdir -p "$d"
   read -r -a flags <<< "${TRAIN[$task]}"
   [ -d "$d/demos" ] || { echo "[axes] $task: recording $N_DEMOS demonstrations"; $BIN/lerobot-p3po record --env.type=xarm \
-    "${flags[@]}" --dataset.repo_id="local/axes_$task" --dataset.root="$d/demos" --num_episodes="$N_DEMOS" --seed=0 \
+    "${flags[@]}" "${RECORD_EXTRA[@]}" --dataset.repo_id="local/axes_$task" --dataset.root="$d/demos" --num_episodes="$N_DEMOS" --seed=0 \
     > "$d/record.log" 2>&1; }
   [ -f "$d/annotation.json" ] || $BIN/lerobot-p3po annotate --dataset.repo_id="local/axes_$task" --dataset.root="$d/demos" \
     --episode=0 --frame=0 --from_landmarks="${POINTS[$task]}" --output="$d/annotation.json" > /dev/null
@@ -79,7 +82,7 @@ for task in $TASKS; do
   for m in $METHODS; do
     if [ "$m" = act ]; then
       [ -d "$d/demos_96" ] || { echo "[axes] $task: recording $N_DEMOS demonstrations at 96 px"; $BIN/lerobot-p3po record \
-        --env.type=xarm "${flags[@]}" "${ENV96[@]}" --dataset.repo_id="local/axes_${task}_96" --dataset.root="$d/demos_96" \
+        --env.type=xarm "${flags[@]}" "${RECORD_EXTRA[@]}" "${ENV96[@]}" --dataset.repo_id="local/axes_${task}_96" --dataset.root="$d/demos_96" \
         --num_episodes="$N_DEMOS" --seed=0 > "$d/record_96.log" 2>&1; }
       [ -d "$d/demos_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$d/demos_96" "$d/demos_96_rgb"
       train_baseline act "$d/train_act" "$d/train_act.log" "$ACT_STEPS" "$ACT_SAVE" "local/axes_${task}_96_rgb" \
@@ -113,4 +116,8 @@ for task in $TASKS; do
     done
   done
 done
-$PY benchmarks/xarm_axes_table.py --out "$OUT"
+if [ ${#RECORD_EXTRA[@]} -eq 0 ]; then
+  $PY benchmarks/xarm_axes_table.py --out "$OUT"
+else  # another training set: its own record and plot, beside the folders, never the committed ones
+  $PY benchmarks/xarm_axes_table.py --out "$OUT" --record "$OUT/xarm_axes.json" --figure "$OUT/xarm_axes_success.png"
+fi
