@@ -27,6 +27,8 @@ METHODS=${METHODS:-p3po_arm oracle}
 declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false")
 declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
+# TRAIN_SEED: P3-PO's and the oracle's lerobot-train --seed (1000, LeRobot's default); another seed wants
+# another BENCH_OUT (its task folders may link the first one's demos, kp, oracle_data and annotation.json).
 # RECORD_EXTRA: flags for the demonstrations only (the training set's variation, e.g. several instances:
 # RECORD_EXTRA='--env.object_scales=[0.8,1,1.2]'); the evaluation cells keep the task's flags.
 read -r -a RECORD_EXTRA <<< "${RECORD_EXTRA:-}"
@@ -98,7 +100,7 @@ for task in $TASKS; do
       echo "[axes] $task: training $m ($P3PO_STEPS steps)"
       $BIN/lerobot-train --policy.type=p3po --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false \
         --num_workers=0 --batch_size=64 --steps="$P3PO_STEPS" --save_freq="$P3PO_STEPS" --log_freq=500 \
-        --output_dir="$d/train_$m" "${data[@]}" > "$d/train_$m.log" 2>&1
+        --seed="${TRAIN_SEED:-1000}" --output_dir="$d/train_$m" "${data[@]}" > "$d/train_$m.log" 2>&1
     fi
     [ "$m" = act ] || env_extra=()
     conds="CONDITIONS_$task[@]"
