@@ -12,8 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from helpers import cli_in_process
 
-from lerobot_p3po import cli
 from lerobot_p3po.annotation import Annotation, AnnotationError
 from lerobot_p3po.annotation import page as annotate
 from lerobot_p3po.errors import P3POError
@@ -80,9 +80,10 @@ def cmd(root: Path, out: Path, *flags: str) -> list[str]:
     return [f"--dataset.repo_id={REPO}", f"--dataset.root={root}", f"--output={out}", *flags]
 
 
-def cli_error(capsys, argv: list[str]) -> str:
-    assert cli.main(["annotate", *argv]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+def cli_error(capfd, argv: list[str]) -> str:
+    r = cli_in_process(capfd, ["annotate", *argv])
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
     assert err and err[-1].startswith("error: "), err
     assert "Traceback" not in "\n".join(err)
     return err[-1]
@@ -180,9 +181,9 @@ def test_from_landmarks_is_a_perfect_click(image_ds, tmp_path):
     (["--from_landmarks=object_top_center", "--object_ids=[0]"], "--object_ids goes with --points, not with "
                                                                 "--from_landmarks"),
 ])
-def test_bad_input_is_one_line_error(video_ds, tmp_path, capsys, flags, message):
+def test_bad_input_is_one_line_error(video_ds, tmp_path, capfd, flags, message):
     out = tmp_path / "ann.json"
-    line = cli_error(capsys, cmd(video_ds, out, *flags))
+    line = cli_error(capfd, cmd(video_ds, out, *flags))
     assert message in line, line
     assert not out.exists() and not out.with_suffix(".png").exists()
 
@@ -203,18 +204,18 @@ def test_bad_flag_is_one_line_error_from_the_command(tmp_path, flag, message):
     assert message in lines[0], lines[0]
 
 
-def test_missing_dataset(tmp_path, capsys):
-    line = cli_error(capsys, cmd(tmp_path / "nowhere", tmp_path / "a.json", "--points=[[1, 1]]"))
+def test_missing_dataset(tmp_path, capfd):
+    line = cli_error(capfd, cmd(tmp_path / "nowhere", tmp_path / "a.json", "--points=[[1, 1]]"))
     assert "is not a LeRobot dataset" in line and "nowhere" in line
-    line = cli_error(capsys, ["--points=[[1, 1]]"])
+    line = cli_error(capfd, ["--points=[[1, 1]]"])
     assert "--dataset.repo_id" in line
 
 
-def test_output_must_be_json(image_ds, tmp_path, capsys):
-    assert "--output must end in .json" in cli_error(capsys, cmd(image_ds, tmp_path / "a.txt", "--points=[[1, 1]]"))
+def test_output_must_be_json(image_ds, tmp_path, capfd):
+    assert "--output must end in .json" in cli_error(capfd, cmd(image_ds, tmp_path / "a.txt", "--points=[[1, 1]]"))
 
 
-def test_no_landmarks_column(tmp_path, capsys):
+def test_no_landmarks_column(tmp_path, capfd):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     feats = {"observation.image": {"dtype": "image", "shape": (8, 8, 3), "names": ["height", "width", "channels"]}}
@@ -222,7 +223,7 @@ def test_no_landmarks_column(tmp_path, capsys):
     ds.add_frame({"observation.image": np.zeros((8, 8, 3), np.uint8), "task": "t"})
     ds.save_episode()
     ds.finalize()
-    line = cli_error(capsys, ["--dataset.repo_id=local/plain", f"--dataset.root={tmp_path / 'plain'}",
+    line = cli_error(capfd, ["--dataset.repo_id=local/plain", f"--dataset.root={tmp_path / 'plain'}",
                               f"--output={tmp_path / 'a.json'}", "--from_landmarks=object_top_center"])
     assert "has no observation.landmarks_px column" in line
 
