@@ -41,6 +41,15 @@ def stage(name: str, done: Path, cmd: list[str]) -> None:
     print(f"[demo] {name}: {time.time() - t:.0f} s", flush=True)
 
 
+def bf16_is_fast() -> bool:
+    """Whether bf16 autocast speeds training up on this CPU: on one with bf16 matrix units (AMX,
+    AVX512-BF16) the demo's steps are 1.6x faster; elsewhere torch emulates bf16, and a step is ~35x
+    slower than in fp32 (an AVX2-only AMD EPYC, RESULTS.md, thirty-fourth session). Deployment is fp32."""
+    import torch  # here, not at the top: the demo's other stages are subprocesses
+
+    return any(getattr(torch.cpu, f, lambda: False)() for f in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--output_dir", default="outputs/demo")
@@ -90,9 +99,8 @@ def main() -> None:
         str(BIN / "lerobot-train"), "--policy.type=p3po",
         "--dataset.repo_id=local/xarm_lift_kp",
         f"--dataset.root={kp}", "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false",
-        # bf16 autocast (AMX/AVX512-BF16 CPUs): 1.6x faster steps here; deployment stays in fp32.
-        f"--steps={a.steps}", "--batch_size=64", "--num_workers=0", f"--save_freq={a.steps}", "--policy.use_amp=true",
-        "--log_freq=200", f"--output_dir={train}"])
+        f"--steps={a.steps}", "--batch_size=64", "--num_workers=0", f"--save_freq={a.steps}",
+        *(["--policy.use_amp=true"] if bf16_is_fast() else []), "--log_freq=200", f"--output_dir={train}"])
     stage("evaluate online (lerobot-eval)", ev / "eval_info.json", [
         str(BIN / "lerobot-eval"), f"--policy.path={train}/checkpoints/last/pretrained_model",
         # Two envs at once (LeRobot's async vector env): rendering is most of a step, and the second

@@ -441,7 +441,7 @@ def trained(tmp_path_factory):
         "--save_freq=20",
         "--log_freq=10",
         "--policy.dim_model=64",
-        "--policy.use_amp=true",  # as `make demo` trains (bf16 autocast); lerobot-eval below then runs under autocast
+        "--policy.use_amp=true",  # bf16 autocast (`make demo` on a CPU with bf16 units); lerobot-eval runs under it
         f"--output_dir={out}",
     ]
     run_ok(cmd, timeout=170)
