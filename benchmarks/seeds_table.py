@@ -33,7 +33,7 @@ from success_table import ROWS
 # legend names of the methods cells are named by (others are shown as named)
 LABELS = {"p3po": "P3-PO, defaults (points + state without the gripper)",
           "p3po_whole_state": "P3-PO, points + the whole state (defaults until the 24th session)",
-          "p3po_noise": "P3-PO, defaults + 5 mm keypoint noise in training", "act": "ACT (images + state)"}
+          "p3po_noise": "P3-PO, defaults + 5 mm keypoint noise in training", "act": "ACT (96 px images + state)"}
 CELL = re.compile(r"(?P<method>.+)_s(?P<seed>\d+)__(?P<cond>[a-z0-9_]+)$")
 
 
