@@ -111,7 +111,7 @@ def plot(summary: dict, conds: list[str], path: Path) -> None:
     methods = list(summary)
     x = np.arange(len(conds))
     w = 0.8 / max(len(methods), 1)
-    fig, ax = plt.subplots(figsize=(1.6 * len(conds) + 2, 4))
+    fig, ax = plt.subplots(figsize=(1.6 * len(conds) + 2, 5))
     for i, m in enumerate(methods):
         mean = np.array([100 * summary[m][c]["mean"] if c in summary[m] else np.nan for c in conds])
         lo = np.array([100 * summary[m][c]["ci95"][0] if c in summary[m] else np.nan for c in conds])
@@ -122,7 +122,7 @@ def plot(summary: dict, conds: list[str], path: Path) -> None:
     ax.set_xticks(x, [ROWS[c] for c in conds], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success (%), mean over training seeds")
     ax.set_ylim(0, 105)
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=2)  # below: never over a bar
     ax.set_title("xArm lift: success, 95% two-level bootstrap interval (seeds, episodes)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
