@@ -2,7 +2,8 @@
 # The main lift table over training seeds (issue 14), resumable: each training and each cell is kept.
 #   nohup bash benchmarks/seeds.sh > benchmarks/out/seeds/run.log 2>&1 &
 # P3-PO (the policy's defaults, 5000 steps, ~15 min each here; p3po_noise: + --policy.keypoint_noise_m=0.005)
-# and the converged ACT of benchmarks/image_baselines.sh (96 px; ~2 h each) trained with SEEDS, every condition of
+# and the best ACT of benchmarks/image_baselines.sh (96 px, chunk 100, no augmentation, 10k steps: where every RGB
+# ACT peaked, RESULTS.md; ~52 min each on an AVX2 CPU in fp32) trained with SEEDS, every condition of
 # success_table.py on 30 episodes (seeds 1000..), then seeds_table.py: per-seed k/n, the mean and a
 # two-level bootstrap interval. Same 30 demonstrations for every run (benchmarks/out/xarm_lift*).
 set -euo pipefail
@@ -13,7 +14,8 @@ OUT=${BENCH_OUT:-benchmarks/out/seeds}
 SEEDS=${SEEDS:-1000 1001 1002}
 METHODS=${METHODS:-p3po act}
 CONDITIONS=${CONDITIONS:-in_domain,new_colour_purple,distractors_2,spatial_x2,new_colour_orange,new_size_small,distractors_4}
-ACT_STEPS=${ACT_STEPS:-24000}
+ACT_STEPS=${ACT_STEPS:-10000}
+export ACT_CHUNK=${ACT_CHUNK:-100}  # read by benchmarks/baseline_flags.sh
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT"
 CK=checkpoints/last/pretrained_model

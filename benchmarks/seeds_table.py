@@ -12,6 +12,9 @@ episodes within each drawn seed, so it holds both what a training seed changes a
 own noise; with one seed it is the plain bootstrap over episodes. It needs each seed's k/n only
 (which episodes failed does not change a resample's distribution).
 
+`--versus A,B` adds seeds_gap.md: the mean of A minus the mean of B per condition, with the 95% interval
+of the difference (each method resampled on its own, the resamples subtracted).
+
 Every cell measured so far is kept in a committed record (`--record`, benchmarks/records/seeds_lift.json:
 method -> condition -> seed -> k, n, date); the cells found under --cells replace the record's and are
 written back, so the table and `--figure` hold runs no single machine keeps (`p3po_whole_state`: the
@@ -50,8 +53,9 @@ def load(cells: Path, record: Path) -> dict[str, dict[str, dict[int, list[bool]]
                 for c, seeds in conds.items()} for m, conds in merged.items()}
 
 
-def bootstrap(per_seed: list[list[bool]], n_boot: int = 10_000, rng_seed: int = 0) -> tuple[float, float, float]:
-    """Mean success over seeds and its 95% two-level bootstrap interval (fractions)."""
+def resample(per_seed: list[list[bool]], n_boot: int = 10_000, rng_seed: int = 0) -> tuple[float, np.ndarray]:
+    """Mean success over seeds and n_boot two-level bootstrap means: seeds drawn with replacement, then
+    episodes within each drawn seed."""
     rng = np.random.default_rng(rng_seed)
     runs = [np.asarray(s, float) for s in per_seed]
     mean = float(np.mean([r.mean() for r in runs]))
@@ -59,8 +63,23 @@ def bootstrap(per_seed: list[list[bool]], n_boot: int = 10_000, rng_seed: int = 
     for b in range(n_boot):
         picked = rng.integers(len(runs), size=len(runs))
         stats[b] = np.mean([rng.choice(runs[i], size=len(runs[i])).mean() for i in picked])
+    return mean, stats
+
+
+def bootstrap(per_seed: list[list[bool]], n_boot: int = 10_000, rng_seed: int = 0) -> tuple[float, float, float]:
+    """Mean success over seeds and its 95% two-level bootstrap interval (fractions)."""
+    mean, stats = resample(per_seed, n_boot, rng_seed)
     lo, hi = np.percentile(stats, [2.5, 97.5])
     return mean, float(lo), float(hi)
+
+
+def gap(runs_a: list[list[bool]], runs_b: list[list[bool]], n_boot: int = 10_000) -> tuple[float, float, float]:
+    """Mean of A minus mean of B (fractions) and its 95% interval: the two methods' trainings are
+    independent, so each is resampled on its own (other rng streams) and the resamples subtracted."""
+    mean_a, stats_a = resample(runs_a, n_boot, rng_seed=0)
+    mean_b, stats_b = resample(runs_b, n_boot, rng_seed=1)
+    lo, hi = np.percentile(stats_a - stats_b, [2.5, 97.5])
+    return mean_a - mean_b, float(lo), float(hi)
 
 
 def main() -> None:
@@ -70,6 +89,8 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/out/seeds")
     p.add_argument("--record", default="benchmarks/records/seeds_lift.json")
     p.add_argument("--figure", default="benchmarks/figures/seeds_lift.png")
+    p.add_argument("--versus", default="p3po,act",
+                   help="A,B: also write A's lead over B per condition, in points, with its 95%% interval")
     a = p.parse_args()
     data = load(Path(a.cells), Path(a.record))
     methods = [m for m in a.methods.split(",") if m] or sorted(data)
@@ -99,6 +120,17 @@ def main() -> None:
     (out / "seeds.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot(summary, conds, Path(a.figure))
     print("\n".join(lines))
+    a_, b_ = (a.versus.split(",") + [""])[:2]
+    if a_ in data and b_ in data:
+        gaps = [f"| condition | {a_} minus {b_} (points, 95% interval) | seeds |", "|---|---|---|"]
+        for c in conds:
+            if data[a_].get(c) and data[b_].get(c):
+                ra, rb = ([d[c][s] for s in sorted(d[c])] for d in (data[a_], data[b_]))
+                g, lo, hi = gap(ra, rb)
+                ci = f"[{100 * lo:+.0f}, {100 * hi:+.0f}]"
+                gaps.append(f"| {ROWS[c]} | {100 * g:+.0f} {ci} | {len(ra)} vs {len(rb)} |")
+        (out / "seeds_gap.md").write_text("\n".join(gaps) + "\n")
+        print("\n".join(gaps))
     print(f"wrote {out / 'seeds.md'}, {a.figure}")
 
 
