@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import math
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -585,3 +588,17 @@ def test_make_policy_keeps_only_keypoints(tmp_path):
     auto = make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1), ds_meta=ds.meta)
     assert auto.config.use_state is True
     assert set(auto.config.input_features) == {OBS_KEYPOINTS, "observation.state"}
+
+
+def test_demo_and_baselines_agree_on_bf16(tmp_path):
+    """Whether to train under bf16 autocast is asked twice (`make demo`: torch's CPU checks; the image
+    baselines' bash: /proc/cpuinfo's flags); on a CPU without bf16 units autocast is 11-35x slower, so
+    the two must give the same answer on this machine."""
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("demo", root / "examples" / "demo.py")
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    amp = subprocess.run(["bash", "-c", "source benchmarks/baseline_flags.sh && amp"], cwd=root,
+                         capture_output=True, text=True, check=True)
+    assert (amp.stdout.strip() == "--policy.use_amp=true") == demo.bf16_is_fast(), amp.stderr
+    assert amp.stdout.strip() or "no bf16 units" in amp.stderr  # fp32 is said, not silent
