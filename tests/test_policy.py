@@ -590,7 +590,7 @@ def test_make_policy_keeps_only_keypoints(tmp_path):
     assert set(auto.config.input_features) == {OBS_KEYPOINTS, "observation.state"}
 
 
-def test_demo_and_baselines_agree_on_bf16(tmp_path):
+def test_demo_and_baselines_agree_on_bf16():
     """Whether to train under bf16 autocast is asked twice (`make demo`: torch's CPU checks; the image
     baselines' bash: /proc/cpuinfo's flags); on a CPU without bf16 units autocast is 11-35x slower, so
     the two must give the same answer on this machine."""
