@@ -120,7 +120,7 @@ def main() -> None:
     (out / "seeds.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot(summary, conds, Path(a.figure))
     print("\n".join(lines))
-    a_, b_ = (a.versus.split(",") + [""])[:2]
+    a_, _, b_ = a.versus.partition(",")
     if a_ in data and b_ in data:
         gaps = [f"| condition | {a_} minus {b_} (points, 95% interval) | seeds |", "|---|---|---|"]
         for c in conds:
