@@ -408,6 +408,29 @@ def test_a_faint_tint_of_the_reference_hue_is_not_taken_for_the_recoloured_objec
     assert np.abs(blind - truth).max() > 20, blind  # without the check the stand wins
 
 
+def test_a_recoloured_object_is_not_taken_for_a_row_of_touching_things_of_other_colours():
+    """A teal bar was annotated; it comes back yellow a little below, and where it was lie a red and
+    a blue square side by side, together of the bar's outline. Searched over the whole image, the
+    colourfulness template fits the pair best (at no cost from the position prior); one coloured
+    region at a time, each square alone fits it worse than the yellow bar does."""
+    def scene(things):
+        img = np.full((192, 256, 3), 150, np.uint8)
+        for (x0, y0, x1, y1), rgb in things:
+            img[y0:y1, x0:x1] = rgb
+        return img
+
+    ref = scene([((100, 80, 136, 94), (60, 170, 160))])
+    pts = np.array([[117.5, 86.5], [102, 86.5], [133, 86.5]], np.float32)  # centre and both ends
+    ann = Annotation(points=pts.tolist(), labels=["centre", "left", "right"], image_size=[192, 256], image=ref)
+    new = scene([((100, 80, 118, 94), (210, 60, 50)), ((118, 80, 136, 94), (50, 70, 210)),
+                 ((104, 96, 140, 110), (230, 200, 40))])
+    truth = pts + [4, 16]
+    found = ClassicalCorrespondence(ann)(new)
+    assert np.abs(found - truth).max() < 3.0, found
+    whole = ClassicalCorrespondence(ann, ClassicalCorrespondence.Options(each_region=False))(new)
+    assert np.abs(whole - truth).max() > 12, whole  # on the pair
+
+
 def test_a_distractor_touching_the_object_does_not_drag_its_points():
     """A real annotation (`lerobot-p3po annotate --from_landmarks` on frame 0 of a recorded place
     demonstration, its reference image decoded from the dataset's video). On seed 2009 with 2

@@ -28,7 +28,10 @@ import cv2
 import numpy as np
 
 from lerobot_p3po.errors import P3POError
-from lerobot_p3po.imaging import ObjectModel, build_model, channels, group_points, pinned, to_lab
+from lerobot_p3po.imaging import SALIENCY_LAB, ObjectModel, build_model, channels, group_points, pinned, to_lab
+
+
+COLOUR_JUMP_LAB = 8.0  # a colour (ab) change of more than this a pixel is a boundary between two things
 
 
 def _subpixel(r: np.ndarray, y: int, x: int) -> tuple[float, float]:
@@ -150,6 +153,51 @@ def match_model(
     return best
 
 
+def prior_cost(prior, x: float, y: float) -> float:
+    """The score a placement at (x, y) gives up under `prior` (see match_model)."""
+    if prior is None:
+        return 0.0
+    px, py, sigma, weight = prior
+    return weight * (1.0 - float(np.exp(-0.5 * ((x - px) ** 2 + (y - py) ** 2) / sigma**2)))
+
+
+def colour_regions(coloured: np.ndarray, lab_ab: np.ndarray):
+    """Connected regions of the `coloured` pixels, split where the colour (Lab ab) jumps by more than
+    COLOUR_JUMP_LAB a pixel: things of different colours that touch in the image are told apart.
+    Returns (count, labels, stats) as cv2.connectedComponentsWithStats (label 0: the rest)."""
+    gy, gx = np.gradient(lab_ab, axis=(0, 1))
+    jump = np.sqrt((gx * gx + gy * gy).sum(-1)) > COLOUR_JUMP_LAB
+    n, comp, stats, _ = cv2.connectedComponentsWithStats((coloured & ~jump).astype(np.uint8), connectivity=4)
+    return n, comp, stats
+
+
+def match_each_region(model: ObjectModel, image_ch: np.ndarray, lab_ab: np.ndarray, scales, angles,
+                      prefer_upright: float, prior, min_area: float) -> tuple[float, float, float, float, float] | None:
+    """The colourfulness search one coloured region at a time: the image's coloured pixels (chroma
+    above the table's grey by SALIENCY_LAB) split into connected regions, and the template matched
+    with its centre on each region while every other region is greyed out. On the whole image the
+    template also fits a row of coloured things that together have its outline (a long box's
+    silhouette over two cubes and the cylinder between them); alone, each region is judged as
+    one object. Best by score less the prior's cost; None when no region has `min_area` pixels."""
+    chroma = image_ch[..., 1]
+    coloured = chroma > SALIENCY_LAB
+    n, comp, stats = colour_regions(coloured, lab_ab)
+    best, best_key = None, -np.inf
+    for i in range(1, n):
+        x0, y0, w, h, area = stats[i]
+        if area < min_area:
+            continue
+        own = cv2.dilate((comp == i).astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2).astype(bool)
+        alone = image_ch.copy()
+        alone[..., 1] = np.where(own | ~coloured, chroma, 0.0)
+        found = match_model(model, alone, (x0, y0, x0 + w, y0 + h), scales, (0.0, 1.0, 0.0), angles=angles,
+                            prefer_upright=prefer_upright, prior=prior)
+        key = found[4] - prior_cost(prior, found[0], found[1])
+        if np.isfinite(found[4]) and key > best_key:
+            best, best_key = found, key
+    return best
+
+
 def hue_strength(model: ObjectModel, image_ch: np.ndarray, x: float, y: float, scale: float,
                  angle: float = 0.0) -> float:
     """Mean reference-hue likelihood over the model's silhouette placed with its centre at (x, y),
@@ -254,6 +302,13 @@ class ClassicalCorrespondenceOptions:
     prior_weight: float = 0.5
     """... costing at most this score (colourfulness NCC is 0-1) far away; 0: no prior. Tuned on
     the xArm sim's seeds 93000-93005 (RESULTS.md, session 7: held-out seeds reported there)."""
+    each_region: bool = True
+    """When the colour changed, the colourfulness search places the object on one coloured region
+    at a time (`match_each_region`), not over the whole image, where a row of touching things of
+    other colours (a box's outline over two cubes and the cylinder between them) also fits it.
+    xArm axes lift, yellow cylinder + 2 distractors, annotation on a box, seeds 93000-93029: the
+    object found (top centre within 10 px) on 17 of 30 first frames, against 14 (RESULTS.md,
+    thirty-sixth session)."""
     refine_max_px: float = 4.0
     """A point's own patch may move it at most this far from the object-level placement (and is
     searched that far)."""
@@ -328,6 +383,8 @@ class ClassicalCorrespondence:
             if small.ndim == 2:
                 small = small[..., None]
             coarse = [v / k for v in self.scales]
+            small_ab = lab[..., 1:] if k == 1 else cv2.resize(lab[..., 1:], (ch.shape[1] // k, ch.shape[0] // k),
+                                                              interpolation=cv2.INTER_AREA)
             if m.hue_ab is not None:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
                 x, y, s, a, sc = match_model(m, small, None, coarse, (0.0, 0.0, 1.0), angles=self.angles,
@@ -336,8 +393,13 @@ class ClassicalCorrespondence:
                     diag = float(np.hypot(*small.shape[:2]))
                     prior = ((m.box[0] + (tw - 1) / 2 - (k - 1) / 2) / k, (m.box[1] + (th - 1) / 2 - (k - 1) / 2) / k,
                              o.prior_sigma * diag, o.prior_weight) if o.prior_weight > 0 else None
-                    x, y, s, a, sc = match_model(m, small, None, coarse, (0.0, 1.0, 0.0), angles=self.angles,
-                                                 prefer_upright=up, prior=prior)
+                    min_area = 0.1 * float(m.mask.sum()) * (o.min_scale / k) ** 2
+                    found = (match_each_region(m, small, small_ab, coarse, self.angles, up, prior, min_area)
+                             if o.each_region else None)
+                    if found is None:  # nothing coloured stands out: the whole image, as one
+                        found = match_model(m, small, None, coarse, (0.0, 1.0, 0.0), angles=self.angles,
+                                            prefer_upright=up, prior=prior)
+                    x, y, s, a, sc = found
                 weights = (1.0, 1.0, 1.0)  # lightness, chroma, hue
             else:
                 weights = (1.0, 0.0)
