@@ -14,7 +14,8 @@ frame (`Annotation.image` and its points).
   search      zero-mean normalised cross-correlation of each channel over the whole image at a
               range of scales (a smaller/bigger object) and in-plane turns (any angle, coarse at
               half resolution, then refined), best score wins (ties to the smallest turn: a
-              symmetric object), sub-pixel peak;
+              symmetric object), sub-pixel peak; when the colour changed, by colourfulness on
+              one coloured region at a time, near where the object was;
   points      keep their position relative to the object: p' = o' + s R (p - o).
 
 The object models (lerobot_p3po.imaging) are shared with the `classical` tracker.
@@ -306,9 +307,10 @@ class ClassicalCorrespondenceOptions:
     """When the colour changed, the colourfulness search places the object on one coloured region
     at a time (`match_each_region`), not over the whole image, where a row of touching things of
     other colours (a box's outline over two cubes and the cylinder between them) also fits it.
-    xArm axes lift, yellow cylinder + 2 distractors, annotation on a box, seeds 93000-93029: the
-    object found (top centre within 10 px) on 17 of 30 first frames, against 14 (RESULTS.md,
-    thirty-sixth session)."""
+    xArm axes lift, yellow cylinder + 2 distractors, annotation on a box: the object found (top
+    centre within 10 px) on 17 of 30 first frames against 14 (seeds 93000-93029), 17 against 11
+    (held-out 2000-2029); P3-PO lifts it on 16 of 30 episodes against 6, on each of two training
+    seeds (RESULTS.md, thirty-sixth session)."""
     refine_max_px: float = 4.0
     """A point's own patch may move it at most this far from the object-level placement (and is
     searched that far)."""
