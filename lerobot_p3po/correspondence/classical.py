@@ -175,7 +175,7 @@ def colour_regions(coloured: np.ndarray, lab_ab: np.ndarray):
 def match_each_region(model: ObjectModel, image_ch: np.ndarray, lab_ab: np.ndarray, scales, angles,
                       prefer_upright: float, prior, min_area: float) -> tuple[float, float, float, float, float] | None:
     """The colourfulness search one coloured region at a time: the image's coloured pixels (chroma
-    above the table's grey by SALIENCY_LAB) split into connected regions, and the template matched
+    above SALIENCY_LAB; a grey table's is ~0) split into connected regions, and the template matched
     with its centre on each region while every other region is greyed out. On the whole image the
     template also fits a row of coloured things that together have its outline (a long box's
     silhouette over two cubes and the cylinder between them); alone, each region is judged as
@@ -385,8 +385,6 @@ class ClassicalCorrespondence:
             if small.ndim == 2:
                 small = small[..., None]
             coarse = [v / k for v in self.scales]
-            small_ab = lab[..., 1:] if k == 1 else cv2.resize(lab[..., 1:], (ch.shape[1] // k, ch.shape[0] // k),
-                                                              interpolation=cv2.INTER_AREA)
             if m.hue_ab is not None:
                 # Coarse by the reference hue when the scene has it, else by colourfulness alone.
                 x, y, s, a, sc = match_model(m, small, None, coarse, (0.0, 0.0, 1.0), angles=self.angles,
@@ -395,9 +393,13 @@ class ClassicalCorrespondence:
                     diag = float(np.hypot(*small.shape[:2]))
                     prior = ((m.box[0] + (tw - 1) / 2 - (k - 1) / 2) / k, (m.box[1] + (th - 1) / 2 - (k - 1) / 2) / k,
                              o.prior_sigma * diag, o.prior_weight) if o.prior_weight > 0 else None
-                    min_area = 0.1 * float(m.mask.sum()) * (o.min_scale / k) ** 2
-                    found = (match_each_region(m, small, small_ab, coarse, self.angles, up, prior, min_area)
-                             if o.each_region else None)
+                    found = None
+                    if o.each_region:
+                        small_ab = lab[..., 1:] if k == 1 else cv2.resize(
+                            lab[..., 1:], (small.shape[1], small.shape[0]), interpolation=cv2.INTER_AREA)
+                        # A region under a tenth of the smallest silhouette searched is a speck, not an object.
+                        min_area = 0.1 * float(m.mask.sum()) * (o.min_scale / k) ** 2
+                        found = match_each_region(m, small, small_ab, coarse, self.angles, up, prior, min_area)
                     if found is None:  # nothing coloured stands out: the whole image, as one
                         found = match_model(m, small, None, coarse, (0.0, 1.0, 0.0), angles=self.angles,
                                             prefer_upright=up, prior=prior)
