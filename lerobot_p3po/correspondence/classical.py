@@ -32,7 +32,9 @@ from lerobot_p3po.errors import P3POError
 from lerobot_p3po.imaging import SALIENCY_LAB, ObjectModel, build_model, channels, group_points, pinned, to_lab
 
 
-COLOUR_JUMP_LAB = 8.0  # a colour (ab) change of more than this a pixel is a boundary between two things
+# A colour (ab) change of more than this a pixel is a boundary between two things (one value tried: red, blue and
+# yellow touching in the xArm scene jump by tens a pixel, one object's lit and shaded faces by a few).
+COLOUR_JUMP_LAB = 8.0
 
 
 def _subpixel(r: np.ndarray, y: int, x: int) -> tuple[float, float]:
@@ -309,8 +311,8 @@ class ClassicalCorrespondenceOptions:
     other colours (a box's outline over two cubes and the cylinder between them) also fits it.
     xArm axes lift, yellow cylinder + 2 distractors, annotation on a box: the object found (top
     centre within 10 px) on 17 of 30 first frames against 14 (seeds 93000-93029), 17 against 11
-    (held-out 2000-2029); P3-PO lifts it on 16 of 30 episodes against 6, on each of two training
-    seeds (RESULTS.md, thirty-sixth session)."""
+    (held-out 2000-2029); P3-PO lifts it on 18 of 30 episodes against 6 (the 60-demonstration
+    policies: 16 against 6 on each of two training seeds; RESULTS.md, thirty-sixth session)."""
     refine_max_px: float = 4.0
     """A point's own patch may move it at most this far from the object-level placement (and is
     searched that far)."""
