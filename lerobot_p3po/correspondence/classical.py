@@ -32,8 +32,8 @@ from lerobot_p3po.errors import P3POError
 from lerobot_p3po.imaging import SALIENCY_LAB, ObjectModel, build_model, channels, group_points, pinned, to_lab
 
 
-# A colour (ab) change of more than this a pixel is a boundary between two things (one value tried: red, blue and
-# yellow touching in the xArm scene jump by tens a pixel, one object's lit and shaded faces by a few).
+# A colour (ab) change of more than this a pixel is a boundary between two things (one value tried; xArm seed
+# 93001: where a yellow cylinder touches a red and a blue cube 27-41 a pixel, inside each object < 7 at p99).
 COLOUR_JUMP_LAB = 8.0
 
 
