@@ -35,6 +35,11 @@ from lerobot_p3po.imaging import SALIENCY_LAB, ObjectModel, build_model, channel
 # A colour (ab) change of more than this a pixel is a boundary between two things (one value tried; xArm seed
 # 93001: where a yellow cylinder touches a red and a blue cube 27-41 a pixel, inside each object < 7 at p99).
 COLOUR_JUMP_LAB = 8.0
+# A region is the object only where its colourfulness match, less the position prior's cost, reaches this.
+# Else some region still wins (an object covered by the hand loses its hue and its region: xArm capsule in
+# the fingers, re-detection took the wooden stand in the corner at 0.13); the right regions of the xArm
+# yellow-cylinder scenes score 0.42-0.66 (RESULTS.md, thirty-sixth session).
+REGION_MIN_KEY = 0.3
 
 
 def _subpixel(r: np.ndarray, y: int, x: int) -> tuple[float, float]:
@@ -181,7 +186,8 @@ def match_each_region(model: ObjectModel, image_ch: np.ndarray, lab_ab: np.ndarr
     with its centre on each region while every other region is greyed out. On the whole image the
     template also fits a row of coloured things that together have its outline (a long box's
     silhouette over two cubes and the cylinder between them); alone, each region is judged as
-    one object. Best by score less the prior's cost; None when no region has `min_area` pixels."""
+    one object. Best by score less the prior's cost; None when no region has `min_area` pixels and
+    a score less cost of REGION_MIN_KEY (then the whole image decides, as before regions)."""
     chroma = image_ch[..., 1]
     coloured = chroma > SALIENCY_LAB
     n, comp, stats = colour_regions(coloured, lab_ab)
@@ -196,7 +202,7 @@ def match_each_region(model: ObjectModel, image_ch: np.ndarray, lab_ab: np.ndarr
         found = match_model(model, alone, (x0, y0, x0 + w, y0 + h), scales, (0.0, 1.0, 0.0), angles=angles,
                             prefer_upright=prefer_upright, prior=prior)
         key = found[4] - prior_cost(prior, found[0], found[1])
-        if np.isfinite(found[4]) and key > best_key:
+        if np.isfinite(found[4]) and key > best_key and key >= REGION_MIN_KEY:
             best, best_key = found, key
     return best
 
