@@ -107,6 +107,15 @@ def ncc_map(image_ch: np.ndarray, template: np.ndarray, mask: np.ndarray, weight
     return total
 
 
+def prior_cost(prior, x, y):
+    """The score a placement of the pivot at (x, y) (numbers or arrays) gives up under `prior` =
+    (x, y, sigma, weight): up to `weight`, by a Gaussian of `sigma` px; 0 without a prior."""
+    if prior is None:
+        return 0.0
+    px, py, sigma, weight = prior
+    return weight * (1.0 - np.exp(-0.5 * ((x - px) ** 2 + (y - py) ** 2) / sigma**2))
+
+
 def match_model(
     model: ObjectModel,
     image_ch: np.ndarray,
@@ -148,10 +157,8 @@ def match_model(
                 continue
             ranked = r
             if prior is not None:
-                px, py, sigma, weight = prior
                 gy, gx = np.mgrid[0 : r.shape[0], 0 : r.shape[1]]
-                d2 = (gx + x0 + at[0] - px) ** 2 + (gy + y0 + at[1] - py) ** 2
-                ranked = r - weight * (1.0 - np.exp(-0.5 * d2 / sigma**2))
+                ranked = r - prior_cost(prior, gx + x0 + at[0], gy + y0 + at[1])
             yy, xx = np.unravel_index(int(np.argmax(ranked)), r.shape)
             key = float(ranked[yy, xx]) - prefer_upright * abs(a)
             if key > best_key:
@@ -159,14 +166,6 @@ def match_model(
                 best_key = key
                 best = (x0 + fx + at[0], y0 + fy + at[1], float(s), float(a), float(r[yy, xx]))
     return best
-
-
-def prior_cost(prior, x: float, y: float) -> float:
-    """The score a placement at (x, y) gives up under `prior` (see match_model)."""
-    if prior is None:
-        return 0.0
-    px, py, sigma, weight = prior
-    return weight * (1.0 - float(np.exp(-0.5 * ((x - px) ** 2 + (y - py) ** 2) / sigma**2)))
 
 
 def colour_regions(coloured: np.ndarray, lab_ab: np.ndarray):
@@ -192,12 +191,12 @@ def match_each_region(model: ObjectModel, image_ch: np.ndarray, lab_ab: np.ndarr
     coloured = chroma > SALIENCY_LAB
     n, comp, stats = colour_regions(coloured, lab_ab)
     best, best_key = None, -np.inf
+    alone = image_ch.copy()  # only its chroma channel is rewritten (and matched) per region
     for i in range(1, n):
         x0, y0, w, h, area = stats[i]
         if area < min_area:
             continue
         own = cv2.dilate((comp == i).astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2).astype(bool)
-        alone = image_ch.copy()
         alone[..., 1] = np.where(own | ~coloured, chroma, 0.0)
         found = match_model(model, alone, (x0, y0, x0 + w, y0 + h), scales, (0.0, 1.0, 0.0), angles=angles,
                             prefer_upright=prefer_upright, prior=prior)
@@ -408,7 +407,7 @@ class ClassicalCorrespondence:
                         # A region under a tenth of the smallest silhouette searched is a speck, not an object.
                         min_area = 0.1 * float(m.mask.sum()) * (o.min_scale / k) ** 2
                         found = match_each_region(m, small, small_ab, coarse, self.angles, up, prior, min_area)
-                    if found is None:  # nothing coloured stands out: the whole image, as one
+                    if found is None:  # no region stands out as the object: the whole image, as one
                         found = match_model(m, small, None, coarse, (0.0, 1.0, 0.0), angles=self.angles,
                                             prefer_upright=up, prior=prior)
                     x, y, s, a, sc = found
