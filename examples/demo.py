@@ -14,6 +14,8 @@ on a 2-core CPU after set-up (benchmarks/RESULTS.md, "make demo").
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -29,16 +31,25 @@ BIN = Path(sys.executable).parent
 DEFAULT_POINTS = "object_top_center,object_top_corner_pp,object_top_corner_mm,left_fingertip,right_fingertip"
 
 
-def stage(name: str, done: Path, cmd: list[str]) -> None:
+def stage(name: str, done: Path, cmd: list[str], here: bool = False) -> None:
     if done.exists():
         print(f"[demo] {name}: already done ({done})")
         return
     print(f"[demo] {name}: {' '.join(cmd)}", flush=True)
     t = time.time()
-    r = subprocess.run(cmd, env={**os.environ, "HF_HUB_OFFLINE": "1"})
-    if r.returncode != 0:
-        sys.exit(f"[demo] {name} failed (exit {r.returncode}); fix the error above and re-run `make demo`")
+    rc = in_process(cmd) if here else subprocess.run(cmd).returncode
+    if rc != 0:
+        sys.exit(f"[demo] {name} failed (exit {rc}); fix the error above and re-run `make demo`")
     print(f"[demo] {name}: {time.time() - t:.0f} s", flush=True)
+
+
+def in_process(cmd: list[str]) -> int:
+    """`lerobot-p3po <command> ...` run in this process: the same code as the command line, without a
+    new interpreter importing LeRobot again (8-10 s each on a 2-core CPU, RESULTS.md, thirty-seventh
+    session). Recording (its own worker processes), lerobot-train and lerobot-eval stay subprocesses."""
+    from lerobot_p3po.cli import main as p3po_cli
+
+    return p3po_cli(cmd[1:])
 
 
 def bf16_is_fast() -> bool:
@@ -54,15 +65,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--output_dir", default="outputs/demo")
     p.add_argument("--num_episodes", type=int, default=20)
-    p.add_argument("--steps", type=int, default=3000)
+    # 2000 steps: 20/20 on the demo's seeds and 29/30 on held-out ones (3000-3029), as many as 3000 steps
+    # gave, in two thirds of the time (RESULTS.md, thirty-seventh session).
+    p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--eval_episodes", type=int, default=20)
     p.add_argument("--points", default=DEFAULT_POINTS)
-    p.add_argument("--side_by_side", help=argparse.SUPPRESS)  # internal: the video stage, in its own process
-    p.add_argument("--policy_path", help=argparse.SUPPRESS)
     a = p.parse_args()
-    if a.side_by_side:
-        side_by_side_video(Path(a.side_by_side), a.policy_path)
-        return
+    os.environ["HF_HUB_OFFLINE"] = "1"  # for this process's stages and the subprocesses: all local
+    os.environ.setdefault("MUJOCO_GL", "egl")  # the side-by-side rollout renders here (before MuJoCo's import)
     t_start = time.time()
     out = Path(a.output_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -76,23 +86,25 @@ def main() -> None:
         f"--num_episodes={a.num_episodes}", "--seed=0", "--num_workers=2"])
     stage("annotate one frame", ann, [
         cli, "annotate", "--dataset.repo_id=local/xarm_lift", f"--dataset.root={src}", "--episode=0",
-        "--frame=0", f"--from_landmarks={a.points}", f"--output={ann}"])
+        "--frame=0", f"--from_landmarks={a.points}", f"--output={ann}"], here=True)
     stage("propagate keypoints", kp, [
         cli, "propagate", "--dataset.repo_id=local/xarm_lift", f"--dataset.root={src}", f"--annotation={ann}",
         "--output.repo_id=local/xarm_lift_kp", f"--output.root={kp}", "--output.points_only=true",
-        "--correspondence=classical", "--tracker=classical", "--depth=dataset"])
+        "--correspondence=classical", "--tracker=classical", "--depth=dataset"], here=True)
     score = out / "keypoint_scores.txt"
     if not score.exists():
-        r = subprocess.run([cli, "score-keypoints", f"--dataset.root={kp}"], capture_output=True, text=True)
-        if r.returncode != 0:
-            sys.exit(f"[demo] score-keypoints failed:\n{r.stderr}")
-        score.write_text(r.stdout)
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):
+            rc = in_process([cli, "score-keypoints", f"--dataset.root={kp}"])
+        if rc != 0:
+            sys.exit("[demo] score-keypoints failed; fix the error above and re-run `make demo`")
+        score.write_text(printed.getvalue())
     print("[demo] keypoints vs ground truth:", score.read_text().strip().splitlines()[-1])
     shown = min(1, a.num_episodes - 1)  # episode 0 holds the annotated frame: show another one
     overlay = out / f"tracked_points_episode{shown}.mp4"
     stage(f"draw the tracked points of episode {shown}", overlay, [
         cli, "visualize", f"--dataset.root={kp}", f"--source_root={src}", f"--episode={shown}",
-        f"--output={overlay}"])
+        f"--output={overlay}"], here=True)
     if (train / "checkpoints" / "last").exists() is False and train.exists():
         shutil.rmtree(train)  # lerobot-train refuses an existing output_dir without a finished run
     stage("train p3po", train / "checkpoints" / "last", [
@@ -113,10 +125,7 @@ def main() -> None:
     side = out / "eval_episode0_side_by_side.mp4"
     if not side.exists():  # lerobot-eval's first episode (seed 1000) again, with the tracked points drawn
         print("[demo] side-by-side video of evaluation episode 0", flush=True)
-        r = subprocess.run([sys.executable, __file__, "--side_by_side", str(side),
-                            "--policy_path", str(train / "checkpoints" / "last" / "pretrained_model")])
-        if r.returncode != 0:
-            sys.exit("[demo] the side-by-side video failed; fix the error above and re-run `make demo`")
+        side_by_side_video(side, str(train / "checkpoints" / "last" / "pretrained_model"))
     score_line, pct = score.read_text().strip().splitlines()[-1], info["pc_success"]
     table = f"""
 | what | result |
@@ -136,7 +145,6 @@ def main() -> None:
 
 def side_by_side_video(path: Path, checkpoint: str) -> None:
     """Plays evaluation episode 0 (seed 1000) with the checkpoint and writes camera | tracked points."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
     import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm)
     from lerobot_p3po.sims.rollout import load_policy, rollout, side_by_side
     from lerobot_p3po.sims.xarm import XarmLiftEnv

@@ -55,6 +55,38 @@ def test_render_shows_the_current_state(env):
     np.testing.assert_array_equal(moved, env._render_rgb_depth(False)[0])
 
 
+def test_one_pass_colour_and_depth_equal_mujocos_two_renders():
+    """The observation reads colour and depth from one render pass (render.py); MuJoCo's Renderer
+    draws twice (lit, then segment-coloured for depth). Over an expert episode of a cluttered scene,
+    both cameras: the same colour, and the same depth once clipped at depth_far, bit for bit."""
+    import mujoco
+
+    e = XarmLiftEnv(num_distractors=2, cameras=["front", "side"])
+    ref = mujoco.Renderer(e.model, e.height, e.width)
+    frames = []
+
+    def compare(obs, action):
+        if len(frames) % 10:  # every tenth frame: approach, grasp and lift are all in
+            frames.append(None)
+            return
+        frames.append(True)
+        for cam in e._cam_ids:
+            ref.update_scene(e.data, camera=cam)
+            rgb = ref.render()
+            ref.enable_depth_rendering()
+            depth = np.minimum(ref.render(), e.depth_far)
+            ref.disable_depth_rendering()
+            got_rgb, got_depth = e._render_rgb_depth(True, cam)
+            np.testing.assert_array_equal(got_rgb, rgb)
+            np.testing.assert_array_equal(got_depth[..., 0], depth)
+            assert (depth < e.depth_far).mean() > 0.5  # the scene, not only background, is compared
+
+    ok, steps = run_expert_episode(e, seed=3, max_steps=300, on_step=compare)
+    ref.close()
+    e.close()
+    assert ok and steps > 50
+
+
 def test_landmark_depth_matches_rendered_depth(env):
     """A visible landmark on the cube's top face lies on the rendered surface.
 

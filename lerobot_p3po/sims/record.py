@@ -284,7 +284,10 @@ def record(cfg: RecordConfig, worker: int | None = None) -> Path:
             root=partial,
             robot_type=sim.robot_type,
             use_videos=cfg.dataset.use_videos,
-            depth_encoder=DepthEncoderConfig(depth_min=0.1, depth_max=sim.depth_max_m),
+            # Lossless HEVC decodes to the same depths at any preset: x265's "superfast" takes 6 xArm
+            # episodes in 52 s instead of 63 (2 workers, 2 cores) at the same file size ("ultrafast":
+            # 47 s, twice the size). RESULTS.md, thirty-seventh session.
+            depth_encoder=DepthEncoderConfig(depth_min=0.1, depth_max=sim.depth_max_m, preset="superfast"),
             # Frames go to encoder threads while the sim renders the next ones (the second core), instead
             # of PNGs encoded at the episode's end. LeRobot drops a frame when its queue is full: a queue
             # that holds a whole episode never is.

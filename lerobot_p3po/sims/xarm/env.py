@@ -45,6 +45,7 @@ from lerobot_p3po.cameras import camera_key, keys_of
 from lerobot_p3po.errors import P3POError
 from lerobot_p3po.sims.xarm.objects import ObjectShape, grasp_yaw, make_shapes, parse_objects, parse_scales, yaw_quat
 from lerobot_p3po.sims.xarm.config import CAMERAS
+from lerobot_p3po.sims.xarm.render import RgbdRenderer
 from lerobot_p3po.sims.xarm.scene import (
     CUBE_DEFAULT_XY,
     GRIPPER_DEFAULT_POS,
@@ -162,7 +163,7 @@ class XarmLiftEnv(gym.Env):
         if depth_image and len(self.cameras) > 1:
             raise SceneError("depth_image=True gives one camera's depth as an image: use one camera")
         self.depth_image = bool(depth_image)
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer: RgbdRenderer | None = None
         self.gripper_rotation = np.array([0.0, 1.0, 0.0, 0.0])  # fingers down (wrist yaw 0)
         self._rest_rotation = np.diag([1.0, -1.0, -1.0])  # that quaternion as a matrix
         self._use_scene(self.shapes[0])
@@ -323,7 +324,7 @@ class XarmLiftEnv(gym.Env):
     def _render_rgb_depth(self, with_depth: bool, cam_id: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         if self._renderer is None:
             try:
-                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+                self._renderer = RgbdRenderer(self.model, self.height, self.width)
             except mujoco.FatalError:  # MuJoCo chose its GL backend when imported, and none works here
                 raise P3POError(
                     "MuJoCo has no OpenGL context: set MUJOCO_GL=egl (headless) before MuJoCo is imported, or "
@@ -331,14 +332,10 @@ class XarmLiftEnv(gym.Env):
                 ) from None
         r = self._renderer
         r.update_scene(self.data, camera=self._cam if cam_id is None else cam_id)
-        rgb = r.render().copy()
-        depth = None
-        if with_depth:
-            r.enable_depth_rendering()
-            depth = r.render().copy()
-            r.disable_depth_rendering()
-            depth = np.minimum(depth, self.depth_far).astype(np.float32)[..., None]
-        return rgb, depth
+        if not with_depth:
+            return r.render().copy(), None
+        rgb, depth = r.render_rgbd()  # one pass for both (render.py)
+        return rgb, np.minimum(depth, self.depth_far)[..., None]
 
     def render(self) -> np.ndarray:
         # lerobot-eval asks for a video frame right after each step: the observation rendered that state
