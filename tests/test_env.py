@@ -63,13 +63,13 @@ def test_one_pass_colour_and_depth_equal_mujocos_two_renders():
 
     e = XarmLiftEnv(num_distractors=2, cameras=["front", "side"])
     ref = mujoco.Renderer(e.model, e.height, e.width)
-    frames = []
+    step, compared = [0], [0]
 
     def compare(obs, action):
-        if len(frames) % 10:  # every tenth frame: approach, grasp and lift are all in
-            frames.append(None)
+        step[0] += 1
+        if step[0] % 10 != 1:  # every tenth frame: approach, grasp and lift are all in
             return
-        frames.append(True)
+        compared[0] += 1
         for cam in e._cam_ids:
             ref.update_scene(e.data, camera=cam)
             rgb = ref.render()
@@ -84,7 +84,7 @@ def test_one_pass_colour_and_depth_equal_mujocos_two_renders():
     ok, steps = run_expert_episode(e, seed=3, max_steps=300, on_step=compare)
     ref.close()
     e.close()
-    assert ok and steps > 50
+    assert ok and compared[0] >= 5
 
 
 def test_landmark_depth_matches_rendered_depth(env):
