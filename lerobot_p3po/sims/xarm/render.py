@@ -18,11 +18,15 @@ import numpy as np
 class RgbdRenderer(mujoco.Renderer):
     """mujoco.Renderer plus `render_rgbd`: (H, W, 3) uint8 colour and (H, W) float32 z-depth (m)."""
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # The depth buffer as `_metric_depth` reads it: reversed z (1 at the near plane, 0 at the far one),
+        # as the Renderer sets it too; set here once so the conversion never depends on its default.
+        self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+
     def render_rgbd(self) -> tuple[np.ndarray, np.ndarray]:
         if self._gl_context:
             self._gl_context.make_current()
-        # The depth buffer as the Renderer reads it: reversed z (1 at the near plane, 0 at the far one).
-        self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
         rgb = np.empty((self.height, self.width, 3), np.uint8)
         z = np.empty((self.height, self.width), np.float32)
         mujoco.mjr_render(self._rect, self.scene, self._mjr_context)
