@@ -9,7 +9,7 @@
 # Every SAVE steps a checkpoint is kept; `curve` evaluates each on CURVE_EPISODES seeds from 1000 (the
 # learning curve), `final` the last one on every lift condition of benchmarks/success_table.py (30
 # episodes each, seeds from 1000, as P3-PO's table), cached in $OUT/success/cells.
-#   METHODS="act diffusion act_rgbd"   STEPS=(per method)  SAVE=(per method)  STAGES=record,train,curve,final
+#   METHODS="act diffusion act_rgbd act_2cam"   STEPS=(per method)  SAVE=(per method)  STAGES=record,train,curve,final
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -20,8 +20,8 @@ METHODS=${METHODS:-act}
 # About 2 h of training each (the issue's budget), from the rates measured here: ACT 3.4 steps/s,
 # Diffusion 0.85 s a step (batch 32, bf16 autocast; 1.1 s in fp32). act_rgbd runs ~1 step/s (two cameras
 # through the backbone: 24000 steps are ~7 h here; the 32nd session evaluated 5000, STEPS=15000).
-steps() { case $1 in act|act_rgbd) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
-save() { case $1 in act|act_rgbd) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
+steps() { case $1 in act|act_rgbd|act_2cam) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
+save() { case $1 in act|act_rgbd|act_2cam) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
 CURVE_EPISODES=${CURVE_EPISODES:-10}
 STAGES=${STAGES:-record,train,curve,final}
 SEED=${TRAIN_SEED:-1000}  # the training seed (lerobot-train --seed); 1000 is LeRobot's default
@@ -42,12 +42,27 @@ if has record; then
     [ -d "$DATA/xarm_lift_96_rgbd" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_96_depth" \
       "$DATA/xarm_lift_96_rgbd" --depth_image
   fi
+  if [[ " $METHODS " == *" act_2cam "* ]]; then  # the same seeds seen by the front and the side camera
+    [ -d "$DATA/xarm_lift_96_2cam" ] || $BIN/lerobot-p3po record "${ENV96[@]}" --env.cameras='[front,side]' \
+      --dataset.repo_id=local/xarm_lift_96_2cam --dataset.root="$DATA/xarm_lift_96_2cam" --num_episodes=30 --seed=0 \
+      > "$DATA/record_2cam.log" 2>&1
+    [ -d "$DATA/xarm_lift_96_2cam_rgb" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_96_2cam" \
+      "$DATA/xarm_lift_96_2cam_rgb"
+  fi
 fi
 # What each method trains on and is evaluated in. act_rgbd: the paper's RGB-D image baseline, LeRobot's
 # ACT given the depth as a second camera (observation.images.depth, 3 grey channels; its backbone is
-# shared across cameras, as LeRobot's ACT does).
-data_of() { case $1 in act_rgbd) echo xarm_lift_96_rgbd ;; *) echo xarm_lift_96_rgb ;; esac; }
-env_of() { case $1 in act_rgbd) echo "${ENV96[*]} --env.depth_image=true" ;; *) echo "${ENV96[*]}" ;; esac; }
+# shared across cameras, as LeRobot's ACT does). act_2cam: ACT with a second RGB camera at the table's far
+# end (observation.images.side), which sees along the front camera's depth axis, where every RGB ACT's
+# grasp misses (RESULTS.md).
+data_of() { case $1 in act_rgbd) echo xarm_lift_96_rgbd ;; act_2cam) echo xarm_lift_96_2cam_rgb ;; *) echo xarm_lift_96_rgb ;; esac; }
+env_of() {
+  case $1 in
+    act_rgbd) echo "${ENV96[*]} --env.depth_image=true" ;;
+    act_2cam) echo "${ENV96[*]} --env.cameras=[front,side]" ;;
+    *) echo "${ENV96[*]}" ;;
+  esac
+}
 
 # The policies' sizes: benchmarks/baseline_flags.sh (shared with benchmarks/xarm_axes.sh).
 source benchmarks/baseline_flags.sh

@@ -10,7 +10,10 @@ frame of each of `--annotations` training-domain episodes (a [cube,box] drawn pe
 within +-45 degrees, seeds 94000...): every annotation is propagated by the KeypointPipeline onto
 every condition's episodes, and each condition reports its WORST annotation (the issue's target
 holds for an annotation made on any episode, not a chosen one) and the median over annotations.
-Rollouts are rendered once into --cache and reused.
+Rollouts are rendered once into --cache and reused. Each annotation carries the `starts` that
+`propagate` would write on a training set of `--starts` episodes (seeds 94100...): the median and
+spread of the points the pipeline puts on their first frames (0: none, as before the
+thirty-eighth session).
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from keypoint_quality import NAMES, SEL, fmt, rollout, run_episode, summarise  # noqa: E402
 
+from lerobot_p3po.processors.propagate import starts_of  # noqa: E402
+from lerobot_p3po.sims.xarm import XarmLiftEnv  # noqa: E402
+
 from lerobot_p3po.annotation import Annotation  # noqa: E402
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings  # noqa: E402
 from lerobot_p3po.top_face import face_coords  # noqa: E402
@@ -44,6 +50,22 @@ CONDITIONS = {  # name: (env kwargs, first seed)
                                        "cube_rgba": [0.9, 0.8, 0.15, 1.0], **YAW}, 95400),
 }
 ANNOTATION_SEED0 = 94000
+STARTS_SEED0 = 94100
+
+
+def measured_starts(pipe: KeypointPipeline, seeds) -> list[list[float]]:
+    """Annotation.starts as `propagate` measures them: the pipeline's first-frame points on the
+    training-domain episodes `seeds` (env resets only: the first frame is all it needs)."""
+    env = XarmLiftEnv(**TRAINING)
+    first = []
+    try:
+        for sd in seeds:
+            obs, _ = env.reset(seed=sd)
+            pipe.reset()
+            first.append(pipe(obs["pixels"], obs["depth"][..., 0], env.intrinsics).points_2d)
+    finally:
+        env.close()
+    return starts_of(np.stack(first))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--corr_options", default="{}", help="more correspondence options, JSON")
     ap.add_argument("--object_ids", default="0,0,0,1,1", help="the annotation's object of each point")
     ap.add_argument("--no_top_faces", action="store_true", help="annotations without their top faces")
+    ap.add_argument("--starts", type=int, default=30, help="training episodes the annotations' starts come from")
     ap.add_argument("--cache", default="outputs/bench/shape_rollouts")
     ap.add_argument("--json", default="outputs/bench/keypoint_shapes.json")
     a = ap.parse_args(argv)
@@ -77,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
         if not a.no_top_faces:  # as `annotate` does on a dataset with depth (lerobot_p3po/top_face.py)
             ann.top_face = face_coords(ref["depth"][0].astype(np.float32), ref["K"], ann.points_array,
                                        ann.image_size, ann.object_ids)
+        if a.starts:  # as `propagate` writes them on a training set of that many episodes
+            ann.starts = measured_starts(KeypointPipeline(ann, PipelineSettings(options=options)),
+                                         range(STARTS_SEED0, STARTS_SEED0 + a.starts))
         pipes.append(KeypointPipeline(ann, PipelineSettings(options=options)))
     report = {"command": " ".join(["keypoint_shapes.py", *(argv if argv is not None else sys.argv[1:])]),
               "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "conditions": {}}

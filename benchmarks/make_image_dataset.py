@@ -22,7 +22,13 @@ from lerobot_p3po.dataset.columns import read_columns
 from lerobot_p3po.dataset.frames import episode_bounds, episode_frames
 from lerobot_p3po.sims.xarm.env import depth_image
 
-DROP = ["observation.depth", "observation.landmarks_px", "observation.landmarks_visible", "observation.landmarks_3d"]
+# What an image policy must not see: depth and the sim's ground truth, of one camera or of several
+# (`observation.landmarks_px.<camera>`, `observation.images.<camera>_depth`).
+DROP = ("observation.depth", "observation.landmarks_px", "observation.landmarks_visible", "observation.landmarks_3d")
+
+
+def dropped(features) -> list[str]:
+    return [k for k in features if k.startswith(DROP) or (k.startswith("observation.images.") and k.endswith("_depth"))]
 
 
 def rgbd_dataset(src: LeRobotDataset, dst: Path) -> LeRobotDataset:
@@ -65,5 +71,5 @@ if __name__ == "__main__":
     if a.depth_image:
         rgbd_dataset(ds, a.dst)
     else:
-        remove_feature(ds, [k for k in DROP if k in ds.meta.features], output_dir=a.dst, repo_id="local/xarm_lift_rgb")
+        remove_feature(ds, dropped(ds.meta.features), output_dir=a.dst, repo_id="local/xarm_lift_rgb")
     print(f"wrote {a.dst}")

@@ -209,7 +209,8 @@ class KeypointPipeline:
                 due.append(g)
         if not due:
             return
-        found = np.asarray(self.correspondence(rgb), np.float32).reshape(-1, 2)
+        # Not an episode's start: no prior of where things start (backends with scores: the classical one).
+        found = np.asarray(self.correspondence(rgb, at_start=False), np.float32).reshape(-1, 2)
         scores = list(self.correspondence.last_scores)
         for g in due:
             self._restart(rgb, g, found, scores, pts, vis, far=True)

@@ -47,7 +47,7 @@ import json
 import logging
 import shutil
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -237,6 +237,15 @@ def run_key(inp: Inputs) -> str:
 
 
 # ---- propagation ---------------------------------------------------------------------------------
+def starts_of(first: np.ndarray) -> list[list[float]]:
+    """Where the points start in the dataset (Annotation.starts): `first` (E, K, 2), each episode's
+    first-frame points -> per point [x, y, spread], the median position and the RMS distance from it."""
+    first = np.asarray(first, np.float64).reshape(len(first), -1, 2)
+    med = np.median(first, axis=0)
+    spread = np.sqrt(((first - med) ** 2).sum(-1).mean(0))
+    return [[round(float(x), 2), round(float(y), 2), round(float(r), 2)] for (x, y), r in zip(med, spread, strict=True)]
+
+
 def propagate_episode(pipe: MultiCameraPipeline, rgb: dict, depth: dict, intrinsics: dict, extrinsics: dict
                       ) -> dict[str, np.ndarray]:
     """One episode through the pipeline; each argument maps the annotation's cameras to their frames
@@ -400,6 +409,8 @@ def propagate(cfg: PropagateConfig) -> Path:
             raise P3POError(f"cached episode {ep} has {len(r['keypoints'])} frames, the dataset {n}: delete {partial}")
     cols = {name: np.stack([per_ep[e][name][f] for e, f in zip(eps, frames, strict=True)])
             for name in ("keypoints", "keypoints_2d", "visible")}
+    # Where things start in these episodes travels with the annotation (a policy's deployment reads it).
+    ann = replace(ann, starts=starts_of(np.stack([per_ep[e]["keypoints_2d"][0] for e in episodes])))
     feats = keypoint_features(ann, settings, camera)
     if k is not None:  # what deployment needs to lift points the same way
         feats[KEYPOINTS]["info"] |= {calibration.INFO_KEY: k.round(6).tolist(),

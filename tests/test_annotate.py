@@ -259,6 +259,23 @@ def test_object_ids_round_trip(tmp_path):
     assert Annotation.load(path).object_ids == [0, 1, 0]
 
 
+def test_starts_round_trip_and_bad_starts_are_one_line(tmp_path):
+    """Annotation.starts (where the points start in a dataset, written by propagate): saved, loaded,
+    split per camera; absent from the file when unknown; a malformed entry is a one-line error."""
+    starts = [[1.5, 1.0, 0.5], [5.0, 5.5, 1.0], [9.0, 9.0, 0.0]]
+    path = small_annotation(starts=starts).save(tmp_path / "a.json")
+    assert Annotation.load(path).starts == starts
+    assert "starts" not in json.loads(small_annotation().save(tmp_path / "b.json").read_text())
+    two = small_annotation(starts=starts, cameras=["front", "side", "front"], camera="front",
+                           image_sizes={"side": [16, 16]}).validate()
+    assert two.for_camera("side").starts == [starts[1]] and two.for_camera("front").starts == [starts[0], starts[2]]
+    for bad in ([[1, 1, 0]], [[1, 1], [5, 5], [9, 9]], [[1, 1, -1], [5, 5, 0], [9, 9, 0]],
+                [[1, float("nan"), 0], [5, 5, 0], [9, 9, 0]], "near"):
+        with pytest.raises(AnnotationError) as e:
+            small_annotation(starts=bad).validate()
+        assert "starts must hold one [x, y, spread >= 0] per point" in str(e.value) and "\n" not in str(e.value)
+
+
 # ---- the page server's API (the browser test drives the page itself) -----------------------------
 
 

@@ -1,6 +1,8 @@
 """The classical correspondence and tracker on real renders of the xArm scene, scored against the
 sim's projected landmarks. Short rollouts (the expert's first frames) keep this to seconds."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -233,6 +235,34 @@ def test_a_recoloured_object_is_found_near_where_it_was_not_on_a_far_lookalike()
     new = squares([((66, 66), (200, 40, 40)), ((26, 28), (230, 200, 40))])  # a far red one, a near yellow one
     found = ClassicalCorrespondence(ann)(new)
     assert np.abs(found - (pts + [6, 4])).max() < 1.5, found
+
+
+def test_a_recoloured_object_is_found_where_objects_start_in_the_dataset():
+    """The annotation frame had the teal square at one side of where the dataset's episodes start it;
+    in a new scene a yellow square starts where they do and a red one lies beside the annotation
+    frame's spot. With the dataset's starts (Annotation.starts) the prior picks the yellow one, placed
+    where it is (3.6 px from the starts' centre); re-detection later in an episode
+    (at_start=False), and an annotation without starts, keep the annotation frame's prior: the red one."""
+    def squares(spots):
+        img = np.full((128, 128, 3), 128, np.uint8)
+        for (x, y), rgb in spots:
+            img[y : y + 16, x : x + 16] = rgb
+            img[y : y + 4, x : x + 4] = 255  # a white corner: the squares have a shape inside
+        return img
+
+    ref = squares([((20, 24), (60, 170, 160))])  # teal
+    pts = np.array([[22, 26], [33, 37]], np.float32)
+    starts = (pts + [44, 40]).tolist()  # the episodes start it 44 px right, 40 px down, 4 px apart
+    ann = Annotation(points=pts.tolist(), labels=["corner", "inner"], image_size=[128, 128], image=ref,
+                     starts=[[x, y, 4.0] for x, y in starts])
+    new = squares([((24, 30), (200, 40, 40)), ((67, 62), (230, 200, 40))])  # red near the annotation frame's spot
+    corr = ClassicalCorrespondence(ann)
+    assert np.abs(corr(new) - (pts + [47, 38])).max() < 1.5  # yellow, on its own place, 3.6 px from the starts
+    assert np.abs(corr(new, at_start=False) - (pts + [4, 6])).max() < 1.5  # red
+    plain = ClassicalCorrespondence(dataclasses.replace(ann, starts=None))
+    assert np.abs(plain(new) - (pts + [4, 6])).max() < 1.5
+    off = ClassicalCorrespondence(ann, ClassicalCorrespondence.Options(start_prior_weight=0.0))
+    np.testing.assert_array_equal(off(new), plain(new))
 
 
 def square_and_lookalike(cover: tuple[int, int, int, int] | None = None) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -195,3 +196,18 @@ def test_landmark_oracle_reads_each_points_camera(recorded):
         np.testing.assert_allclose(got[k, :2].numpy(), want, atol=1e-4)
     world = LandmarkOracle(ann, PipelineSettings(frame="world"))(batch).reshape(-1, 3)
     np.testing.assert_allclose(world[0].numpy(), world[4].numpy(), atol=1e-4)  # one point seen by both cameras
+
+
+def test_image_baseline_set_of_two_cameras_keeps_both_and_drops_ground_truth(recorded):
+    """benchmarks/make_image_dataset.py on a two-camera recording (the two-camera ACT's training set):
+    both colour cameras, state and action stay; each camera's depth and ground-truth landmarks go."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    tmp, _ = recorded
+    src = json.loads((tmp / "src" / "meta" / "info.json").read_text())["features"]
+    assert any(k.startswith("observation.landmarks_px.") for k in src)  # there is something to drop
+    script = Path(__file__).parents[1] / "benchmarks" / "make_image_dataset.py"
+    run_ok([BIN / "python", script, tmp / "src", tmp / "rgb"])
+    ds = LeRobotDataset(REPO, root=tmp / "rgb")
+    assert {k for k in ds.meta.features if k.startswith("observation.")} == {FRONT, SIDE, "observation.state"}
+    assert ds.meta.total_frames == LeRobotDataset(REPO, root=tmp / "src").meta.total_frames

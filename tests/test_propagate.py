@@ -11,6 +11,7 @@ import pytest
 from lerobot_p3po.processors import propagate as prop
 
 from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.dataset.columns import read_columns
 from lerobot_p3po.cli import main as cli
 from lerobot_p3po.sims.xarm.expert import run_expert_episode
 from lerobot_p3po.sims.xarm import XarmEnv
@@ -100,6 +101,13 @@ def test_new_columns_stats_and_info(work, propagated):
     assert ann.labels == NAMES and ann.image is not None and ann.image.shape == (224, 224, 3)
     assert kinfo["p3po_pipeline"]["correspondence"] == "classical" and kinfo["p3po_pipeline"]["depth"] == "dataset"
     assert "observation.image" in feats and "observation.depth" in feats  # not points-only
+    # Where the points start in these episodes: the median and spread of their first-frame positions.
+    first = read_columns(dst, [prop.KEYPOINTS_2D, "frame_index"])
+    first = first[prop.KEYPOINTS_2D][first["frame_index"] == 0].reshape(2, k, 2)
+    assert ann.starts == prop.starts_of(first) and len(ann.starts) == k
+    np.testing.assert_allclose(np.array(ann.starts)[:, :2], first.mean(0), atol=0.01)  # the median of two
+    np.testing.assert_allclose(np.array(ann.starts)[:, 2], np.linalg.norm(first[0] - first[1], axis=1) / 2, atol=0.01)
+    assert Annotation.load(dst / "p3po" / "annotation.json").starts == ann.starts
     stats = json.loads((dst / "meta" / "stats.json").read_text())
     for key in (prop.KEYPOINTS, prop.KEYPOINTS_2D, prop.KEYPOINTS_VISIBLE):
         assert len(stats[key]["mean"]) == feats[key]["shape"][0]

@@ -58,6 +58,11 @@ class Annotation:
     # object's top face (a rectangle, each axis scaled to [-1, 1], the long side first) and that face's
     # aspect (short side / long side), or None for a point on no rectangular top face
     top_face: list[list[float] | None] | None = None
+    # optional, measured by `propagate` over the dataset's episodes (starts_of): each point's median
+    # position [x, y] on the episodes' first frames and the RMS distance (px) of those positions from it:
+    # where things start in the demonstrations, the classical correspondence's position prior when an
+    # object's colour changed (then several coloured things may fit it alike)
+    starts: list[list[float]] | None = None
     created: str = field(default_factory=lambda: _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
     version: int = ANNOTATION_VERSION
     image_file: str = ""  # PNG beside the JSON
@@ -118,6 +123,7 @@ class Annotation:
             image_size=self.size_of(camera), image=self.image_of(camera), object_ids=ids,
             landmarks=[self.landmarks[i] for i in idx] if self.landmarks else None,
             top_face=[self.top_face[i] for i in idx] if self.top_face else None,
+            starts=[self.starts[i] for i in idx] if self.starts else None,
             image_file=self.image_file if camera == self.camera else self.image_files.get(camera, ""),
             cameras=None, image_sizes={}, image_files={}, images={},
         )
@@ -183,6 +189,12 @@ class Annotation:
                 for f in faces)):
             raise AnnotationError(f"top_face must hold one [s, t, aspect] or null per point, got {faces!r}: "
                                   "re-save the annotation with `lerobot-p3po annotate`")
+        starts = self.starts
+        if starts is not None and (not isinstance(starts, list) or len(starts) != self.num_points or not all(
+                isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) and np.isfinite(x) for x in v)
+                and v[2] >= 0 for v in starts)):
+            raise AnnotationError(f"starts must hold one [x, y, spread >= 0] per point, got {starts!r}: "
+                                  "re-run `lerobot-p3po propagate`, which measures them")
         cams = np.asarray(self.point_cameras)
         hw = np.asarray([self.size_of(c) for c in cams], np.float32).reshape(-1, 2)
         outside = (pts[:, 0] < 0) | (pts[:, 0] > hw[:, 1] - 1) | (pts[:, 1] < 0) | (pts[:, 1] > hw[:, 0] - 1)
@@ -222,8 +234,9 @@ class Annotation:
         if self.cameras is None:  # one camera: the version-1 file, readable by older releases
             for key in ("cameras", "image_sizes", "image_files"):
                 d.pop(key)
-        if self.top_face is None:  # the file older releases read
-            d.pop("top_face")
+        for key in ("top_face", "starts"):  # optional: the file older releases read
+            if d[key] is None:
+                d.pop(key)
         d["version"] = 1 if self.cameras is None else ANNOTATION_VERSION
         if with_image and self.image is not None:
             d["image_png_base64"] = _png_base64(self.image)

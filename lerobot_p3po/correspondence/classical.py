@@ -15,7 +15,8 @@ frame (`Annotation.image` and its points).
               range of scales (a smaller/bigger object) and in-plane turns (any angle, coarse at
               half resolution, then refined), best score wins (ties to the smallest turn: a
               symmetric object), sub-pixel peak; when the colour changed, by colourfulness on
-              one coloured region at a time, near where the object was;
+              one coloured region at a time, near where the object starts in the dataset
+              (`Annotation.starts`) or else was on the annotation frame;
   points      keep their position relative to the object: p' = o' + s R (p - o).
 
 The object models (lerobot_p3po.imaging) are shared with the `classical` tracker.
@@ -40,6 +41,9 @@ COLOUR_JUMP_LAB = 8.0
 # the fingers, re-detection took the wooden stand in the corner at 0.13); the right regions of the xArm
 # yellow-cylinder scenes score 0.42-0.66 (RESULTS.md, thirty-sixth session).
 REGION_MIN_KEY = 0.3
+# The start prior's least sigma, a share of the image diagonal (4.5 px at 224): objects that always start
+# at one spot still get a few pixels' room (the prior picks a region; the fine search places it).
+START_SIGMA_MIN = 0.02
 
 
 def _subpixel(r: np.ndarray, y: int, x: int) -> tuple[float, float]:
@@ -185,8 +189,9 @@ def match_each_region(model: ObjectModel, image_ch: np.ndarray, lab_ab: np.ndarr
     with its centre on each region while every other region is greyed out. On the whole image the
     template also fits a row of coloured things that together have its outline (a long box's
     silhouette over two cubes and the cylinder between them); alone, each region is judged as
-    one object. Best by score less the prior's cost; None when no region has `min_area` pixels and
-    a score less cost of REGION_MIN_KEY (then the whole image decides, as before regions)."""
+    one object. The region: best by score less the prior's cost; None when no region has `min_area`
+    pixels and a score less cost of REGION_MIN_KEY (then the whole image decides, as before regions).
+    The placement on it: its best score, without the prior."""
     chroma = image_ch[..., 1]
     coloured = chroma > SALIENCY_LAB
     n, comp, stats = colour_regions(coloured, lab_ab)
@@ -198,12 +203,19 @@ def match_each_region(model: ObjectModel, image_ch: np.ndarray, lab_ab: np.ndarr
             continue
         own = cv2.dilate((comp == i).astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2).astype(bool)
         alone[..., 1] = np.where(own | ~coloured, chroma, 0.0)
-        found = match_model(model, alone, (x0, y0, x0 + w, y0 + h), scales, (0.0, 1.0, 0.0), angles=angles,
+        box = (x0, y0, x0 + w, y0 + h)
+        found = match_model(model, alone, box, scales, (0.0, 1.0, 0.0), angles=angles,
                             prefer_upright=prefer_upright, prior=prior)
         key = found[4] - prior_cost(prior, found[0], found[1])
         if np.isfinite(found[4]) and key > best_key and key >= REGION_MIN_KEY:
-            best, best_key = found, key
-    return best
+            best, best_key = (found, box, alone[..., 1].copy()), key
+    if best is None or prior is None:
+        return None if best is None else best[0]
+    # The prior picks the region, not the placement on it: one tighter than the object pulls the
+    # placement off the object's own peak, towards where objects start.
+    found, box, own_chroma = best
+    alone[..., 1] = own_chroma
+    return match_model(model, alone, box, scales, (0.0, 1.0, 0.0), angles=angles, prefer_upright=prefer_upright)
 
 
 def hue_strength(model: ObjectModel, image_ch: np.ndarray, x: float, y: float, scale: float,
@@ -310,6 +322,13 @@ class ClassicalCorrespondenceOptions:
     prior_weight: float = 0.5
     """... costing at most this score (colourfulness NCC is 0-1) far away; 0: no prior. Tuned on
     the xArm sim's seeds 93000-93005 (RESULTS.md, session 7: held-out seeds reported there)."""
+    start_prior_weight: float = 1.0
+    """With the annotation's `starts` (where its points start in the dataset's episodes, measured by
+    `propagate`) the prior is centred where the object starts there, its sigma their spread (at least
+    START_SIGMA_MIN of the diagonal), costing up to this score; 0: the annotation frame's prior above.
+    xArm axes lift, yellow cylinder + 2 distractors, annotation on a box: the object found on 27 of 30
+    first frames against 17 with the annotation frame's prior (seeds 93000-93029; RESULTS.md,
+    thirty-eighth session, with the held-out seeds)."""
     each_region: bool = True
     """When the colour changed, the colourfulness search places the object on one coloured region
     at a time (`match_each_region`), not over the whole image, where a row of touching things of
@@ -369,14 +388,27 @@ class ClassicalCorrespondence:
             self.angles = self.angles[self.angles > -np.pi + 1e-6]
         self.step = step
         self.last_scores: list[float] = []
+        # Per object, where its pivot (the template's centre) starts in the dataset and how far that
+        # varies (Annotation.starts): its points' starts less their offsets from the pivot (scale 1).
+        starts = getattr(annotation, "starts", None)
+        self.starts = [None] * len(self.models)
+        if starts and o.start_prior_weight > 0:
+            st = np.asarray(starts, np.float64)
+            for i, m in enumerate(self.models):
+                th, tw = m.template.shape[:2]
+                at = st[m.index, :2] - (m.points_rel - [(tw - 1) / 2, (th - 1) / 2])
+                self.starts[i] = (*at.mean(0), float(st[m.index, 2].mean()))
 
-    def __call__(self, image: np.ndarray) -> np.ndarray:
+    def __call__(self, image: np.ndarray, at_start: bool = True) -> np.ndarray:
+        """The annotation's points on `image`. `at_start`: the image is an episode's start, where
+        `Annotation.starts` says the objects begin; False (the pipeline's re-detection later in an
+        episode, when things have moved): the annotation frame's prior."""
         lab = to_lab(image)
         out = np.zeros((self.num_points, 2), np.float32)
         self.last_scores = []
         o = self.options
         up = o.prefer_upright
-        for m in self.models:
+        for m, start in zip(self.models, self.starts if at_start else [None] * len(self.models), strict=True):
             th, tw = m.template.shape[:2]
             if m.flat:
                 # Flat background or table: nothing to match. The points stay where they were
@@ -398,8 +430,12 @@ class ClassicalCorrespondence:
                                              prefer_upright=up)
                 if sc < o.hue_min_score or hue_strength(m, small, x, y, s, a) < o.hue_min_strength:
                     diag = float(np.hypot(*small.shape[:2]))
-                    prior = ((m.box[0] + (tw - 1) / 2 - (k - 1) / 2) / k, (m.box[1] + (th - 1) / 2 - (k - 1) / 2) / k,
-                             o.prior_sigma * diag, o.prior_weight) if o.prior_weight > 0 else None
+                    # The prior (full-resolution pixels, then the coarse search's): where the object
+                    # starts in the dataset, else where it was on the annotation frame.
+                    px, py, sigma, weight = (start[0], start[1], max(start[2], START_SIGMA_MIN * k * diag),
+                                             o.start_prior_weight) if start is not None else (
+                        m.box[0] + (tw - 1) / 2, m.box[1] + (th - 1) / 2, o.prior_sigma * k * diag, o.prior_weight)
+                    prior = ((px - (k - 1) / 2) / k, (py - (k - 1) / 2) / k, sigma / k, weight) if weight > 0 else None
                     found = None
                     if o.each_region:
                         small_ab = lab[..., 1:] if k == 1 else cv2.resize(
