@@ -326,9 +326,10 @@ class ClassicalCorrespondenceOptions:
     """With the annotation's `starts` (where its points start in the dataset's episodes, measured by
     `propagate`) the prior is centred where the object starts there, its sigma their spread (at least
     START_SIGMA_MIN of the diagonal), costing up to this score; 0: the annotation frame's prior above.
-    xArm axes lift, yellow cylinder + 2 distractors, annotation on a box: the object found on 27 of 30
-    first frames against 17 with the annotation frame's prior (seeds 93000-93029; RESULTS.md,
-    thirty-eighth session, with the held-out seeds)."""
+    xArm axes lift, yellow cylinder + 2 distractors, annotation on a box: the object found on 26 of 30
+    first frames against 18 with the annotation frame's prior (seeds 93000-93029, tuned on: 0.5 gave
+    23), 28 against 19 on held-out seeds 2000-2029, where the policy lifts it on 26 of 30 against 18
+    (RESULTS.md, thirty-eighth session)."""
     each_region: bool = True
     """When the colour changed, the colourfulness search places the object on one coloured region
     at a time (`match_each_region`), not over the whole image, where a row of touching things of
