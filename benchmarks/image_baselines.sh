@@ -19,7 +19,8 @@ DATA=${BASELINE_DATA:-benchmarks/out/baselines}  # the 96 px demonstrations, sha
 METHODS=${METHODS:-act}
 # About 2 h of training each (the budget), from the rates measured here: ACT 3.4 steps/s,
 # Diffusion 0.85 s a step (batch 32, bf16 autocast; 1.1 s in fp32). act_rgbd runs ~1 step/s (two cameras
-# through the backbone: 24000 steps are ~7 h here; the 32nd session evaluated 5000, STEPS=15000).
+# through the backbone: 24000 steps are ~7 h here; the 32nd session evaluated 5000, STEPS=15000), act_2cam
+# 1.3-1.9 steps/s on the AVX2 AMD (the 38th session trained 9000 steps in ~2 h 10 min).
 steps() { case $1 in act|act_rgbd|act_2cam) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
 save() { case $1 in act|act_rgbd|act_2cam) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
 CURVE_EPISODES=${CURVE_EPISODES:-10}
