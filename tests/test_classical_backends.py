@@ -219,16 +219,19 @@ def test_a_point_inside_a_face_is_refined_across_its_edge_not_along_it():
     assert abs(refined[0, 0] - predicted[0, 0]) < 1e-3  # along it: left where the object put it
 
 
+def squares(spots, size: int = 96) -> np.ndarray:
+    """16 px squares of the given colours at the given top-left corners, each with a white corner (a
+    shape inside), on a grey size x size image."""
+    img = np.full((size, size, 3), 128, np.uint8)
+    for (x, y), rgb in spots:
+        img[y : y + 16, x : x + 16] = rgb
+        img[y : y + 4, x : x + 4] = 255
+    return img
+
+
 def test_a_recoloured_object_is_found_near_where_it_was_not_on_a_far_lookalike():
     """The annotated object comes back in another colour beside a look-alike of a third colour:
     colourfulness cannot tell them apart, nearness to the annotated spot does."""
-    def squares(spots):
-        img = np.full((96, 96, 3), 128, np.uint8)
-        for (x, y), rgb in spots:
-            img[y : y + 16, x : x + 16] = rgb
-            img[y : y + 4, x : x + 4] = 255  # a white corner: the squares have a shape inside
-        return img
-
     ref = squares([((20, 24), (60, 170, 160))])  # teal
     pts = np.array([[22, 26], [33, 37]], np.float32)
     ann = Annotation(points=pts.tolist(), labels=["corner", "inner"], image_size=[96, 96], image=ref)
@@ -243,19 +246,12 @@ def test_a_recoloured_object_is_found_where_objects_start_in_the_dataset():
     frame's spot. With the dataset's starts (Annotation.starts) the prior picks the yellow one, placed
     where it is (3.6 px from the starts' centre); re-detection later in an episode
     (at_start=False), and an annotation without starts, keep the annotation frame's prior: the red one."""
-    def squares(spots):
-        img = np.full((128, 128, 3), 128, np.uint8)
-        for (x, y), rgb in spots:
-            img[y : y + 16, x : x + 16] = rgb
-            img[y : y + 4, x : x + 4] = 255  # a white corner: the squares have a shape inside
-        return img
-
-    ref = squares([((20, 24), (60, 170, 160))])  # teal
+    ref = squares([((20, 24), (60, 170, 160))], 128)  # teal
     pts = np.array([[22, 26], [33, 37]], np.float32)
     starts = (pts + [44, 40]).tolist()  # the episodes start it 44 px right, 40 px down, 4 px apart
     ann = Annotation(points=pts.tolist(), labels=["corner", "inner"], image_size=[128, 128], image=ref,
                      starts=[[x, y, 4.0] for x, y in starts])
-    new = squares([((24, 30), (200, 40, 40)), ((67, 62), (230, 200, 40))])  # red near the annotation frame's spot
+    new = squares([((24, 30), (200, 40, 40)), ((67, 62), (230, 200, 40))], 128)  # red near the annotation frame's spot
     corr = ClassicalCorrespondence(ann)
     assert np.abs(corr(new) - (pts + [47, 38])).max() < 1.5  # yellow, on its own place, 3.6 px from the starts
     assert np.abs(corr(new, at_start=False) - (pts + [4, 6])).max() < 1.5  # red
