@@ -195,27 +195,28 @@ def match_each_region(model: ObjectModel, image_ch: np.ndarray, lab_ab: np.ndarr
     chroma = image_ch[..., 1]
     coloured = chroma > SALIENCY_LAB
     n, comp, stats = colour_regions(coloured, lab_ab)
-    best, best_key = None, -np.inf
     alone = image_ch.copy()  # only its chroma channel is rewritten (and matched) per region
-    for i in range(1, n):
-        x0, y0, w, h, area = stats[i]
-        if area < min_area:
-            continue
+
+    def match_alone(i: int, with_prior):
+        x0, y0, w, h, _ = stats[i]
         own = cv2.dilate((comp == i).astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2).astype(bool)
         alone[..., 1] = np.where(own | ~coloured, chroma, 0.0)
-        box = (x0, y0, x0 + w, y0 + h)
-        found = match_model(model, alone, box, scales, (0.0, 1.0, 0.0), angles=angles,
-                            prefer_upright=prefer_upright, prior=prior)
+        return match_model(model, alone, (x0, y0, x0 + w, y0 + h), scales, (0.0, 1.0, 0.0), angles=angles,
+                           prefer_upright=prefer_upright, prior=with_prior)
+
+    best, best_i, best_key = None, None, -np.inf
+    for i in range(1, n):
+        if stats[i][4] < min_area:
+            continue
+        found = match_alone(i, prior)
         key = found[4] - prior_cost(prior, found[0], found[1])
         if np.isfinite(found[4]) and key > best_key and key >= REGION_MIN_KEY:
-            best, best_key = (found, box, alone[..., 1].copy()), key
+            best, best_i, best_key = found, i, key
     if best is None or prior is None:
-        return None if best is None else best[0]
+        return best
     # The prior picks the region, not the placement on it: one tighter than the object pulls the
     # placement off the object's own peak, towards where objects start.
-    found, box, own_chroma = best
-    alone[..., 1] = own_chroma
-    return match_model(model, alone, box, scales, (0.0, 1.0, 0.0), angles=angles, prefer_upright=prefer_upright)
+    return match_alone(best_i, None)
 
 
 def hue_strength(model: ObjectModel, image_ch: np.ndarray, x: float, y: float, scale: float,
@@ -433,9 +434,12 @@ class ClassicalCorrespondence:
                     diag = float(np.hypot(*small.shape[:2]))
                     # The prior (full-resolution pixels, then the coarse search's): where the object
                     # starts in the dataset, else where it was on the annotation frame.
-                    px, py, sigma, weight = (start[0], start[1], max(start[2], START_SIGMA_MIN * k * diag),
-                                             o.start_prior_weight) if start is not None else (
-                        m.box[0] + (tw - 1) / 2, m.box[1] + (th - 1) / 2, o.prior_sigma * k * diag, o.prior_weight)
+                    if start is not None:
+                        px, py, sigma, weight = (*start[:2], max(start[2], START_SIGMA_MIN * k * diag),
+                                                 o.start_prior_weight)
+                    else:
+                        px, py, sigma, weight = (m.box[0] + (tw - 1) / 2, m.box[1] + (th - 1) / 2,
+                                                 o.prior_sigma * k * diag, o.prior_weight)
                     prior = ((px - (k - 1) / 2) / k, (py - (k - 1) / 2) / k, sigma / k, weight) if weight > 0 else None
                     found = None
                     if o.each_region:
