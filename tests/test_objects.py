@@ -51,6 +51,10 @@ def test_shapes_differ_and_their_size_flags_apply():
     # cube_half_size scales every shape that has no size flag of its own.
     for n in SHAPES:
         assert make_shape(n, 0.025).grasp_half_width < sizes[n].grasp_half_width
+    # Every shape's frame puts its length on x and the fingers across the narrower side (y), as on the
+    # box: the corners then say the same thing about the grasp axis on every shape.
+    for n, s in sizes.items():
+        assert s.grasp_half_width <= s.half_length, n
 
 
 def test_an_object_list_draws_one_shape_per_episode_by_seed():

@@ -108,12 +108,12 @@ def make_shape(name: str, half_size: float = 0.035, box_half_sizes=None, cylinde
         verts = np.concatenate([np.c_[ring, np.full(6, -h)], np.c_[ring, np.full(6, h)]])
         # Corners: the vertices at 60, 300, 240 and 120 degrees lie in the pp, pm, mm, mp quadrants.
         shape = ObjectShape("prism", "mesh", (), h, flat, r, 60.0, _corners(r / 2, flat, h), vertices=verts)
-    elif name == "capsule":  # lying, its axis along y: the fingers close on its round ends
+    elif name == "capsule":  # lying along x, like the box; the fingers close across its diameter
         r, half_len = 0.6 * s, 0.5 * s
         c = r / np.sqrt(2.0)
-        top = np.array([[0.0, 0.0, r]] + [[sx * c, sy * half_len, c] for sx, sy in CORNER_SIGNS.values()])
-        quat = (np.cos(np.pi / 4), -np.sin(np.pi / 4), 0.0, 0.0)  # the capsule's z axis onto y
-        shape = ObjectShape("capsule", "capsule", (r, half_len), r, half_len + r, r, 180.0, top, quat=quat)
+        top = np.array([[0.0, 0.0, r]] + [[sx * half_len, sy * c, c] for sx, sy in CORNER_SIGNS.values()])
+        quat = (np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0)  # the capsule's z axis onto x
+        shape = ObjectShape("capsule", "capsule", (r, half_len), r, r, half_len + r, 180.0, top, quat=quat)
     else:
         raise SceneError(f"unknown object {name!r}: use one of {', '.join(SHAPES)} (or a list, '[cube,box]')")
     return shape.validate()
