@@ -101,9 +101,9 @@ def run_episode(pipe: KeypointPipeline, ep: dict) -> dict:
         def __init__(self, call, key):
             self.call, self.key = call, key
 
-        def __call__(self, img):
+        def __call__(self, img, **kwargs):  # kwargs: the correspondence's at_start (re-detection)
             t0 = time.perf_counter()
-            r = self.call(img)
+            r = self.call(img, **kwargs)
             timing[self.key] += time.perf_counter() - t0
             return r
 
