@@ -22,8 +22,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from lerobot.envs.utils import preprocess_observation  # noqa: E402
 
-from lerobot_p3po.policies.p3po.modeling_p3po import P3POPolicy  # noqa: E402
+from lerobot_p3po.sims.rollout import load_policy  # noqa: E402
 from lerobot_p3po.sims.xarm.env import XarmLiftEnv  # noqa: E402
+from lerobot_p3po.sims.xarm.expert import grasp_height  # noqa: E402
 from lerobot_p3po.sims.xarm.scene import TABLE_TOP_Z  # noqa: E402
 
 
@@ -35,19 +36,14 @@ def main() -> None:
     ap.add_argument("--seeds", default="2000,2001,2002,2003,2004,2005")
     ap.add_argument("--landmarks", action="store_true", help="the sim's exact points instead of tracked ones")
     a = ap.parse_args()
-    from lerobot.policies.factory import make_pre_post_processors
-
-    policy = P3POPolicy.from_pretrained(a.checkpoint).eval()
-    if a.landmarks:
+    policy, pre, post = load_policy(a.checkpoint)
+    if a.landmarks:  # the keypoint source is made on first use: switching it here feeds the sim's points
         policy.config.keypoints_source = "landmarks"
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=a.checkpoint,
-                                         preprocessor_overrides={"device_processor": {"device": "cpu"}})
     env = XarmLiftEnv(object=a.object, object_yaw_range=a.object_yaw_range, control_yaw=True)
     for seed in (int(s) for s in a.seeds.split(",")):
         policy.reset()
         obs, _ = env.reset(seed=seed)
-        h = env.shape.half_height
-        expert_z = env.object_pos[2] + max(h - 0.02, 0.0) * 0.5 - TABLE_TOP_Z  # the expert's grasp height
+        expert_z = grasp_height(env) - TABLE_TOP_Z
         closed, ok = None, False
         for t in range(250):
             batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}),

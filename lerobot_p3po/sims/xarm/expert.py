@@ -21,6 +21,11 @@ _RELEASE_HEIGHT = 0.006  # ... and this far when the fingers open
 CLOSE_STEPS = 40  # a full close of the gripper takes ~40 steps: the expert closes this long before lifting
 
 
+def grasp_height(env: XarmLiftEnv) -> float:
+    """The gripper centre's height (world z) where the expert closes: a bit above the object's centre."""
+    return float(env.object_pos[2] + max(env.shape.half_height - 0.02, 0.0) * 0.5)
+
+
 class ScriptedExpert:
     def __init__(self, env: XarmLiftEnv):
         self.env = env
@@ -33,7 +38,7 @@ class ScriptedExpert:
     def __call__(self) -> np.ndarray:
         env = self.env
         cube, eef, h = env.object_pos, env.eef, env.shape.half_height
-        grasp_z = cube[2] + max(h - 0.02, 0.0) * 0.5  # grasp a bit above the cube's centre
+        grasp_z = grasp_height(env)
         hover = np.array([cube[0], cube[1], cube[2] + h + _HOVER])
         gripper = GRIPPER_OPEN
         if self.phase == "approach":
