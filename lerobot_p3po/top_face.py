@@ -15,6 +15,13 @@ again and the point put at the same place in it. Of the rectangle's four quarter
 puts the points nearest the correspondence's guess names the corners, so a cube's corners stay its
 corners whichever way it is turned, and a box's corners go to a cube's.
 
+A rectangle that something above it cuts a little (the gripper in front of a cube at reset: the
+face's hull fills 0.79-0.81 of its rectangle there, a disc's 0.78-0.87) is told from a disc by what
+borders it: depth above the top on a fifth of its rim (none on an uncovered top). Its sides still say
+how it is turned (to the sim's yaw within half a degree on the axes lift's seeds 2013 and 2024), so
+its points are placed as on a rectangle: those on the cut side off by the covered strip (1-1.5 px
+there, against 3-5 px with the correspondence's layout).
+
 On a flat top that is no rectangle the points keep the correspondence's layout, moved so that the
 place of the annotated face's centre lands on the measured centre: a new shape's points then stand
 on its top as exactly as a box's do (the policy trains on boxes' measured points, and met a
@@ -44,6 +51,11 @@ SAME = 0.1  # on later frames a face is the episode's first one when each side i
 # the face partly covered (the gripper in front of the cube at reset: a hull of 0.66 of the rectangle
 # it would have, taken for a disc, then its whole square refused as another kind of face)
 UNCOVERED = 1.25
+CUT = 0.1  # a face is cut by something above it when this share of its rim stands above its top
+# (xArm first frames: 0.20-0.27 where the gripper covers a cube, 0.00 on every uncovered top) ...
+CUT_FILL = 0.75  # ... and its hull still fills this share of its rectangle: what is left of a square
+# is then a rectangle with a corner or strip off (0.79-0.81, xArm seeds 2013 and 2024 of the axes lift); a
+# cube covered half (seed 1010 of the plain lift: 0.66) leaves a shape whose rectangle is 8 x 5 cm on a 7 cm cube
 ANGLES = np.deg2rad(np.arange(0.0, 90.0, 0.5))  # the rectangle's turns searched
 
 
@@ -55,6 +67,13 @@ class TopFace:
     normal: np.ndarray  # (3,) the support's normal, toward the camera
     support: float  # the support plane: the points p with p . normal == support
     fill: float = 1.0  # the share of the rectangle the face's convex hull fills
+    above: float = 0.0  # the share of the face's rim (the pixels around it) that stands above its top
+
+    @property
+    def cut(self) -> bool:
+        """Whether the face is a rectangle partly covered by something above it (see the module's
+        docstring): its sides give its turn, not its centre."""
+        return not self.rectangle and self.above >= CUT and self.fill >= CUT_FILL
 
     @property
     def rectangle(self) -> bool:
@@ -201,7 +220,10 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopF
     if half[1] > half[0]:  # the long side first
         along, across, half = across, -along, half[::-1]
     level = float(np.median(fp @ normal))
-    return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal, offset, fill)
+    rim = ndimage.binary_dilation(face) & ~face & np.isfinite(height)
+    above = float((height[rim] > top_h + FLAT_M).mean()) if rim.any() else 0.0
+    return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal, offset, fill,
+                   above)
 
 
 def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size, object_ids=None) -> list:
@@ -236,7 +258,8 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     from the guess on average (another object, an occluder). On a rectangle the points go to their
     places in the quarter turn that puts them nearest `guess` (the correspondence's or the tracker's
     pixels); where both the annotated face and this one are elongated, only the turns that keep the
-    long side long count (a box's quarter turn is another box). On another flat top the guess is
+    long side long count (a box's quarter turn is another box); a rectangle cut by something above
+    it (TopFace.cut) counts as one. On another flat top the guess is
     centred on it (TopFace.centred). `like`: this episode's face on an earlier frame; a face whose
     sides differ from its by more than SAME, or that is a rectangle where that one was none or the other
     way round, is not taken (a hand covering part of it), unless it uncovers that one (TopFace.uncovers:
@@ -249,7 +272,7 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
             face.rectangle != like.rectangle  # a hand cutting into a box's face
             or np.any(np.abs(face.half - like.half) > SAME * like.half)):
         return None
-    if face.rectangle:
+    if face.rectangle or face.cut:
         turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
         options = [face.points(st, t) for t in turns]
     else:

@@ -50,6 +50,7 @@ def test_a_disc_or_hexagon_is_a_flat_top_but_no_rectangle_and_the_table_and_thin
     rgb, depth, k, gt = _reset(env, 0)
     face = top_face.measure(depth, k, gt[0])
     assert face is not None and not face.rectangle  # its sides do not say how it is turned
+    assert not face.cut  # nothing above it: not taken for a covered rectangle
     centre = env.landmarks_camera()[list(env.landmark_names).index("object_top_center")]
     # its centre and height they do: within 5 mm (the near rim's wall, within FLAT_M of the top, pulls
     # it toward the camera by 1-5 mm), within half a pixel in the image
@@ -162,3 +163,24 @@ def test_a_cube_the_gripper_covers_at_reset_takes_its_whole_face_once_uncovered(
     assert errors[0, 0] > 3.0  # the covered view: the centre guessed off
     assert np.median(errors[35:60]) < 0.5, errors[35:60]
     assert pipe._episode_face[0].rectangle  # the episode's face is the whole square from then on
+
+
+@pytest.mark.parametrize("seed", [2013, 2024])
+def test_a_cube_a_little_covered_at_reset_is_turned_by_its_cut_face(seed, monkeypatch):
+    """On these reset frames the gripper covers a strip of a turned cube's top: the face fills too
+    little of its rectangle for one (a disc's share), but the gripper's depth above its rim tells a
+    cut square, whose sides give the turn. The corners land within 1.6 px (3-5 px off with the
+    correspondence's layout, what a face that passes for a disc keeps)."""
+    env = XarmLiftEnv(object="[cube,box]", object_yaw_range=45)
+    ann = _annotation(XarmLiftEnv(), 0)
+    rgb, depth, k, gt = _reset(env, seed)
+    face = top_face.measure(depth, k, gt[0])
+    assert env.shape.name == "cube" and face.cut and not face.rectangle
+    err = {}
+    for cut in (True, False):
+        if not cut:  # no rim is that much above: no face is taken for a cut one
+            monkeypatch.setattr(top_face, "CUT", 2.0)
+        pipe = KeypointPipeline(ann, PipelineSettings())
+        pipe.reset()
+        err[cut] = np.linalg.norm(pipe(rgb, depth, k).points_2d[:3] - gt[:3], axis=1).max()
+    assert err[True] < 1.6 and err[False] > 3.0, err
