@@ -259,11 +259,11 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     places in the quarter turn that puts them nearest `guess` (the correspondence's or the tracker's
     pixels); where both the annotated face and this one are elongated, only the turns that keep the
     long side long count (a box's quarter turn is another box); a rectangle cut by something above
-    it (TopFace.cut) counts as one. On another flat top the guess is
-    centred on it (TopFace.centred). `like`: this episode's face on an earlier frame; a face whose
-    sides differ from its by more than SAME, or that is a rectangle where that one was none or the other
-    way round, is not taken (a hand covering part of it), unless it uncovers that one (TopFace.uncovers:
-    then it is the episode's face from this frame on)."""
+    it (TopFace.cut) counts as one on the episode's first frame, and later where the first was cut
+    too. On another flat top the guess is centred on it (TopFace.centred). `like`: this episode's face
+    on an earlier frame; a face whose sides differ from its by more than SAME, or that is a rectangle
+    where that one was none or the other way round, is not taken (a hand covering part of it), unless
+    it uncovers that one (TopFace.uncovers: then it is the episode's face from this frame on)."""
     st = coords[:, :2]
     face = measure(depth, k, guess[np.argmin(np.abs(st).max(1))], like)
     if face is None:
@@ -272,7 +272,9 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
             face.rectangle != like.rectangle  # a hand cutting into a box's face
             or np.any(np.abs(face.half - like.half) > SAME * like.half)):
         return None
-    if face.rectangle or face.cut:
+    # A cut face is taken for a rectangle on the episode's first frame or where that one was cut too:
+    # a disc the hand covers later stays a disc.
+    if face.rectangle or (face.cut and (like is None or like.cut)):
         turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
         options = [face.points(st, t) for t in turns]
     else:
