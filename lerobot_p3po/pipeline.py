@@ -215,9 +215,12 @@ class KeypointPipeline:
         for g in due:
             self._restart(rgb, g, found, scores, pts, vis, far=True)
 
-    def _place_on_faces(self, rgb: np.ndarray, pts: np.ndarray, depth: np.ndarray | None, intrinsics) -> dict:
+    def _place_on_faces(self, rgb: np.ndarray, pts: np.ndarray, depth: np.ndarray | None, intrinsics,
+                        world_from_camera=None) -> dict:
         """Moves each top-face group's points onto its top face where it is measured (see
-        PipelineSettings); returns {point index: its 3D place (camera frame)}."""
+        PipelineSettings); returns {point index: its 3D place (camera frame)}. The camera's extrinsics
+        name a face's corners after the world's axes on the first frame, where the annotation's places
+        are read that way (Annotation.top_face_world); without them the correspondence's guess does."""
         from lerobot_p3po.top_face import place_group
 
         if not self._faces or depth is None or intrinsics is None:
@@ -229,7 +232,8 @@ class KeypointPipeline:
             first = self._episode_face[j]
             if self._frame > 0 and first is None:  # not found on the first frame: the object's own points
                 continue
-            found = place_group(depth, k, coords, pts[idx], shift, like=first)
+            world = world_from_camera if self.annotation.top_face_world else None
+            found = place_group(depth, k, coords, pts[idx], shift, like=first, world_from_camera=world)
             if found is None:
                 continue
             face, cam = found
@@ -257,7 +261,7 @@ class KeypointPipeline:
         if self._frame == 0:
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
-            on_face = self._place_on_faces(rgb, pts, depth, intrinsics)
+            on_face = self._place_on_faces(rgb, pts, depth, intrinsics, world_from_camera)
             vis = np.asarray(self.tracker.init(rgb, pts), dtype=bool).reshape(-1)
             if self._redetect:
                 self._first_scores = list(self.correspondence.last_scores)

@@ -22,6 +22,15 @@ how it is turned (to the sim's yaw within half a degree on the axes lift's seeds
 its points are placed as on a rectangle: those on the cut side off by the covered strip (1-1.5 px
 there, against 3-5 px with the correspondence's layout).
 
+Which corner of a square is which is a convention (it looks the same turned by 90 degrees), and so is
+which end of a box. Named from the annotated object, a cube turned 40 degrees from it is as near one
+naming as the other, and the correspondence's guess, a few pixels off, picked the other on 8% of the
+axes lift's first frames of cubes (RESULTS, fortieth session), where the demonstrator grasps it the
+short way from the hand's rest pose. Where the camera's extrinsics are known the rectangle's frame is
+named after the world's axes instead (the robot's base: TopFace.world_turn), on the annotated frame
+and on each episode's first frame, so a cube's corners are named as its grasp turns whatever way the
+annotated object lay; later frames keep the turn nearest the tracker's points.
+
 On a flat top that is no rectangle the points keep the correspondence's layout, moved so that the
 place of the annotated face's centre lands on the measured centre: a new shape's points then stand
 on its top as exactly as a box's do (the policy trains on boxes' measured points, and met a
@@ -100,9 +109,12 @@ class TopFace:
         depth = (self.centre @ self.normal) / (rays @ self.normal)
         return rays * depth[:, None]
 
-    def coords(self, px: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """(N, 2) places of the pixels' points in the rectangle, each axis scaled to [-1, 1]."""
-        return (self.ray_hit(px, k) - self.centre) @ self.axes.T / self.half
+    def coords(self, px: np.ndarray, k: np.ndarray, turn: int = 0) -> np.ndarray:
+        """(N, 2) places of the pixels' points in the rectangle turned by `turn` quarter turns, each axis
+        scaled to [-1, 1] (the inverse of `points`)."""
+        (x, hx), (y, hy) = self._turned(turn)
+        d = self.ray_hit(px, k) - self.centre
+        return np.stack([d @ x / hx, d @ y / hy], 1)
 
     def centred(self, coords: np.ndarray, px: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(N, 3) points of pixels `px` on the face's plane, moved so that their layout's centre is the
@@ -117,14 +129,25 @@ class TopFace:
         shift = z.mean() - scale * w.mean()  # where the annotated centre (w = 0) lands
         return p - shift.real * self.axes[0] - shift.imag * self.axes[1]
 
-    def points(self, coords: np.ndarray, turn: int = 0) -> np.ndarray:
-        """(N, 3) camera-frame points at the places `coords`, the rectangle turned by `turn` quarter turns."""
+    def _turned(self, turn: int):
+        """((x axis, its half side), (y axis, its half side)) of the rectangle turned by `turn` quarter turns."""
         a, b = self.axes
         ha, hb = self.half
-        frames = (((a, ha), (b, hb)), ((b, hb), (-a, ha)), ((-a, ha), (-b, hb)), ((-b, hb), (a, ha)))
-        (x, hx), (y, hy) = frames[turn % 4]
+        return (((a, ha), (b, hb)), ((b, hb), (-a, ha)), ((-a, ha), (-b, hb)), ((-b, hb), (a, ha)))[turn % 4]
+
+    def points(self, coords: np.ndarray, turn: int = 0) -> np.ndarray:
+        """(N, 3) camera-frame points at the places `coords`, the rectangle turned by `turn` quarter turns."""
+        (x, hx), (y, hy) = self._turned(turn)
         c = np.asarray(coords, np.float64).reshape(-1, 2)
         return self.centre + c[:, :1] * hx * x + c[:, 1:] * hy * y
+
+    def world_turn(self, world_from_camera: np.ndarray) -> int:
+        """The quarter turn (of 0 and 2 on an elongated face) whose x axis is turned least from the world's
+        x axis about the vertical: the rectangle's frame named after the world's (the robot's base)."""
+        r = np.asarray(world_from_camera, np.float64).reshape(4, 4)[:3, :3]
+        turns = (0, 2) if self.aspect < SQUARE else (0, 1, 2, 3)
+        x = [r @ self._turned(t)[0][0] for t in turns]  # each turn's x axis in the world
+        return turns[int(np.argmin([abs(np.arctan2(v[1], v[0])) for v in x]))]
 
 
 def _support_plane(points: np.ndarray, rng: np.random.Generator, iters: int = 100):
@@ -226,12 +249,14 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopF
                    above)
 
 
-def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size, object_ids=None) -> list:
+def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size, object_ids=None,
+                world_from_camera: np.ndarray | None = None) -> list:
     """The annotation side: for each point, its place on its object's top face and the face's aspect,
     [s, t, aspect], or None. The points are grouped into objects as the tracker groups them
     (imaging.group_points); a group's face is measured from each of its points in turn until one
     holds every point of the group (within EDGE); groups whose points lie on no one rectangular face
-    get None (the places are read in a rectangle's frame)."""
+    get None (the places are read in a rectangle's frame). With the camera's `world_from_camera` the
+    frame is the one named after the world's axes (TopFace.world_turn), else the face's measured one."""
     from lerobot_p3po.imaging import group_points
 
     out: list = [None] * len(points)
@@ -242,7 +267,7 @@ def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size
             face = measure(depth, k, points[seed])
             if face is None or not face.rectangle:
                 continue
-            st = face.coords(points[idx], k)
+            st = face.coords(points[idx], k, 0 if world_from_camera is None else face.world_turn(world_from_camera))
             if np.all(np.abs(st) <= EDGE):
                 for i, c in zip(idx, st, strict=True):
                     out[i] = [round(float(c[0]), 4), round(float(c[1]), 4), round(face.aspect, 4)]
@@ -251,7 +276,8 @@ def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size
 
 
 def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.ndarray, max_shift: float,
-                like: TopFace | None = None) -> tuple[TopFace, np.ndarray] | None:
+                like: TopFace | None = None, world_from_camera: np.ndarray | None = None
+                ) -> tuple[TopFace, np.ndarray] | None:
     """The episode side: the face of one group's points (`coords`: face_coords' [s, t, aspect]),
     measured at the guess of its most interior point, and the points' (N, 3) places on it (camera
     frame); None when there is no face there or the placed points lie further than `max_shift` pixels
@@ -263,7 +289,9 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     too. On another flat top the guess is centred on it (TopFace.centred). `like`: this episode's face
     on an earlier frame; a face whose sides differ from its by more than SAME, or that is a rectangle
     where that one was none or the other way round, is not taken (a hand covering part of it), unless
-    it uncovers that one (TopFace.uncovers: then it is the episode's face from this frame on)."""
+    it uncovers that one (TopFace.uncovers: then it is the episode's face from this frame on).
+    `world_from_camera`, for places read in the world-named frame (face_coords): on the episode's first
+    frame the turn is the one named after the world's axes, not the guess's (see the module's docstring)."""
     st = coords[:, :2]
     face = measure(depth, k, guess[np.argmin(np.abs(st).max(1))], like)
     if face is None:
@@ -275,7 +303,10 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     # A cut face is taken for a rectangle on the episode's first frame or where that one was cut too:
     # a disc the hand covers later stays a disc.
     if face.rectangle or (face.cut and (like is None or like.cut)):
-        turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
+        if like is None and world_from_camera is not None:
+            turns = (face.world_turn(world_from_camera),)
+        else:
+            turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
         options = [face.points(st, t) for t in turns]
     else:
         options = [face.centred(coords, guess, k)]

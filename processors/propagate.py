@@ -142,7 +142,7 @@ class Inputs:
     depth_key: str | None  # with --depth=dataset: the first camera's
     intrinsics: dict[str, np.ndarray]  # per camera key (the propagated ones, and any --intrinsics names)
     intrinsics_source: str  # '--intrinsics', 'dataset info' or ''
-    extrinsics: np.ndarray | None  # the first camera's, with --frame=world
+    extrinsics: np.ndarray | None  # the first camera's, with --frame=world or a world-named annotation
     # Several cameras: each annotated camera -> the dataset camera read for it (the same key, unless
     # --camera renames a one-camera annotation's), and per annotated camera its depth key and extrinsics.
     sources: dict[str, str] = field(default_factory=dict)
@@ -205,7 +205,9 @@ def check_inputs(cfg: PropagateConfig, dst_may_exist: bool = False) -> Inputs:
                 "--intrinsics=fx,fy,cx,cy (or a JSON file of 3x3 matrices per camera), or use --depth=none (2D points)"
             )
         extrinsics_of[c] = None
-        if settings.frame == "world":
+        # World-frame points need the extrinsics; an annotation whose top faces are named after the world's
+        # axes uses them where the recording has them (top_face.py; else the correspondence names the corners).
+        if settings.frame == "world" or (ann.top_face_world and "camera_extrinsics" in cam_info):
             if "camera_extrinsics" not in cam_info:
                 raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
             t = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4)

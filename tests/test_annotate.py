@@ -276,6 +276,22 @@ def test_starts_round_trip_and_bad_starts_are_one_line(tmp_path):
         assert "starts must hold one [x, y, spread >= 0] per point" in str(e.value) and "\n" not in str(e.value)
 
 
+def test_top_face_world_round_trip_and_bad_values_are_one_line(tmp_path):
+    """Annotation.top_face_world (top-face places in the world-named frame): saved, loaded, split per
+    camera, absent from the file when unknown; a non-boolean, or one without top_face, a one-line error."""
+    faces = [[0.0, 0.0, 1.0], [1.0, 1.0, 1.0], None]
+    path = small_annotation(top_face=faces, top_face_world=True).save(tmp_path / "a.json")
+    assert Annotation.load(path).top_face_world is True
+    assert "top_face_world" not in json.loads(small_annotation(top_face=faces).save(tmp_path / "b.json").read_text())
+    two = small_annotation(top_face=faces, top_face_world=True, cameras=["front", "side", "front"], camera="front",
+                           image_sizes={"side": [16, 16]}).validate()
+    assert two.for_camera("side").top_face_world is True
+    for kw in ({"top_face": faces, "top_face_world": "yes"}, {"top_face_world": True}):
+        with pytest.raises(AnnotationError) as e:
+            small_annotation(**kw).validate()
+        assert "top_face_world must be true or false beside top_face" in str(e.value) and "\n" not in str(e.value)
+
+
 # ---- the page server's API (the browser test drives the page itself) -----------------------------
 
 

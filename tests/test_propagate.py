@@ -345,8 +345,10 @@ def test_annotate_measures_top_faces_and_propagate_puts_points_on_them(work, tmp
     ann_path = tmp_path / "faces.json"
     annotate.main(["--dataset.repo_id=local/src", f"--dataset.root={src}", f"--output={ann_path}",
                    f"--from_landmarks={','.join(NAMES)}"])
-    faces = Annotation.load(ann_path).top_face
+    ann = Annotation.load(ann_path)
+    faces = ann.top_face
     assert faces is not None and all(f is not None for f in faces[:3]) and faces[3] is None  # not the fingertip
+    assert ann.top_face_world  # the recording has the camera's extrinsics: corners named after the world's axes
     err = {}
     for flag in ("--top_faces=true", "--top_faces=false"):
         dst = tmp_path / flag[-5:]

@@ -184,3 +184,28 @@ def test_a_cube_a_little_covered_at_reset_is_turned_by_its_cut_face(seed, monkey
         pipe.reset()
         err[cut] = np.linalg.norm(pipe(rgb, depth, k).points_2d[:3] - gt[:3], axis=1).max()
     assert err[True] < 1.6 and err[False] > 3.0, err
+
+
+def test_a_cube_s_corners_are_named_after_the_world_s_axes_whichever_way_the_annotated_box_lay():
+    """A square looks the same turned by 90 degrees: which corner is which is a convention. Named from
+    the annotated box (turned 9.6 degrees), the correspondence's guess on a cube turned 30-43 degrees
+    from the world's axes was nearer another quarter turn on these reset frames, 7-8 px off the sim's
+    landmarks (named, as the expert grasps, the short way from the world's axes); with the camera's
+    extrinsics on the annotated and the episode's frame the corners are named after the world's axes."""
+    env = XarmLiftEnv(object="[cube,box]", object_yaw_range=45)
+    rgb, depth, k, gt = _reset(env, 0)  # the box
+    world = env.world_from_camera
+    ann = Annotation(points=gt.tolist(), labels=POINTS, image_size=list(rgb.shape[:2]), object_ids=[0, 0, 0, 1, 1],
+                     landmarks=POINTS, image=rgb)
+    for seed in (5038, 5089):  # cubes the guess named another way (benchmarks/RESULTS.md, fortieth session)
+        rgb, depth, k, gt = _reset(env, seed)
+        assert env.shape.name == "cube" and 28 < np.degrees(env.object_yaw) < 45
+        err = {}
+        for named in (True, False):
+            ann.top_face = top_face.face_coords(*_reset(env, 0)[1:3], ann.points_array, ann.image_size, ann.object_ids,
+                                                world if named else None)
+            ann.top_face_world = named or None
+            pipe = KeypointPipeline(ann, PipelineSettings())
+            pipe.reset()
+            err[named] = np.linalg.norm(pipe(rgb, depth, k, world).points_2d[:3] - gt[:3], axis=1).max()
+        assert err[True] < 1.0 and err[False] > 5.0, (seed, err)

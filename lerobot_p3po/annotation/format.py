@@ -58,6 +58,10 @@ class Annotation:
     # object's top face (a rectangle, each axis scaled to [-1, 1], the long side first) and that face's
     # aspect (short side / long side), or None for a point on no rectangular top face
     top_face: list[list[float] | None] | None = None
+    # optional: true where those places are read in the rectangle's frame named after the world's axes
+    # (the annotated frame's camera extrinsics; top_face.TopFace.world_turn): each episode's first frame
+    # then names its corners the same way, whichever way the annotated object lay
+    top_face_world: bool | None = None
     # optional, measured by `propagate` over the dataset's episodes (starts_of): each point's median
     # position [x, y] on the episodes' first frames and the RMS distance (px) of those positions from it:
     # where things start in the demonstrations, the classical correspondence's position prior when an
@@ -189,6 +193,9 @@ class Annotation:
                 for f in faces)):
             raise AnnotationError(f"top_face must hold one [s, t, aspect] or null per point, got {faces!r}: "
                                   "re-save the annotation with `lerobot-p3po annotate`")
+        if self.top_face_world is not None and (not isinstance(self.top_face_world, bool) or faces is None):
+            raise AnnotationError(f"top_face_world must be true or false beside top_face, got {self.top_face_world!r}: "
+                                  "re-save the annotation with `lerobot-p3po annotate`")
         starts = self.starts
         if starts is not None and (not isinstance(starts, list) or len(starts) != self.num_points or not all(
                 isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) and np.isfinite(x) for x in v)
@@ -234,7 +241,7 @@ class Annotation:
         if self.cameras is None:  # one camera: the version-1 file, readable by older releases
             for key in ("cameras", "image_sizes", "image_files"):
                 d.pop(key)
-        for key in ("top_face", "starts"):  # optional: the file older releases read
+        for key in ("top_face", "top_face_world", "starts"):  # optional: the file older releases read
             if d[key] is None:
                 d.pop(key)
         d["version"] = 1 if self.cameras is None else ANNOTATION_VERSION

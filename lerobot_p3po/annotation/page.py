@@ -344,21 +344,34 @@ def build_annotation(frame: Frame | dict[str, Frame], points: list[list[float]],
 
 
 def _top_faces(ann: Annotation, frames: dict[str, Frame]) -> list | None:
-    """Each point's place on its object's top face, from its camera's depth (None without depth)."""
+    """Each point's place on its object's top face, from its camera's depth (None without depth), in
+    the frame named after the world's axes where every such camera's extrinsics are known
+    (ann.top_face_world)."""
     from lerobot_p3po.top_face import face_coords
 
-    if all(frames[c].depth is None for c in ann.camera_names):
+    with_depth = [c for c in ann.camera_names if frames[c].depth is not None]
+    if not with_depth:
         return None
     ann.validate()  # the callers' one-line errors for bad input, before any is measured
+    world = {c: _extrinsics(frames[c]) for c in with_depth}
+    if any(t is None for t in world.values()):
+        world = dict.fromkeys(with_depth)
     out: list = [None] * ann.num_points
-    for camera in ann.camera_names:
+    for camera in with_depth:
         f, sub = frames[camera], ann.for_camera(camera)
-        if f.depth is None:
-            continue
-        coords = face_coords(f.depth, f.intrinsics, sub.points_array, sub.image_size, sub.object_ids)
+        coords = face_coords(f.depth, f.intrinsics, sub.points_array, sub.image_size, sub.object_ids, world[camera])
         for i, c in zip(ann.indices_of(camera), coords, strict=True):
             out[i] = c
-    return out if any(c is not None for c in out) else None
+    if not any(c is not None for c in out):
+        return None
+    ann.top_face_world = all(t is not None for t in world.values()) or None
+    return out
+
+
+def _extrinsics(f: Frame) -> np.ndarray | None:
+    """The camera's world_from_camera (4x4) from its feature info, where the recording gave one."""
+    t = ((f.features.get(f.camera) or {}).get("info") or {}).get("camera_extrinsics")
+    return None if t is None else np.asarray(t, np.float64).reshape(4, 4)
 
 
 def output_path(text: str) -> Path:
