@@ -114,7 +114,7 @@ def run_episode(pipe: KeypointPipeline, ep: dict) -> dict:
     try:
         for t in range(n):
             t0 = time.perf_counter()
-            f = pipe(ep["rgb"][t], ep["depth"][t].astype(np.float32), ep["K"])
+            f = pipe(ep["rgb"][t], ep["depth"][t].astype(np.float32), ep["K"], ep["T"])  # T: world-named faces
             if t > 0:
                 t_pipe += time.perf_counter() - t0
             pts[t], vis[t], p3d[t] = f.points_2d, f.visible, f.points_3d

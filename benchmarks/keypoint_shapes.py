@@ -62,7 +62,7 @@ def measured_starts(pipe: KeypointPipeline, seeds) -> list[list[float]]:
         for sd in seeds:
             obs, _ = env.reset(seed=sd)
             pipe.reset()
-            first.append(pipe(obs["pixels"], obs["depth"][..., 0], env.intrinsics).points_2d)
+            first.append(pipe(obs["pixels"], obs["depth"][..., 0], env.intrinsics, env.world_from_camera).points_2d)
     finally:
         env.close()
     return starts_of(np.stack(first))
@@ -79,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--corr_options", default="{}", help="more correspondence options, JSON")
     ap.add_argument("--object_ids", default="0,0,0,1,1", help="the annotation's object of each point")
     ap.add_argument("--no_top_faces", action="store_true", help="annotations without their top faces")
+    ap.add_argument("--no_world_names", action="store_true",
+                    help="top faces named by the correspondence, not after the world's axes (before the 40th session)")
     ap.add_argument("--starts", type=int, default=30, help="training episodes the annotations' starts come from")
     ap.add_argument("--cache", default="outputs/bench/shape_rollouts")
     ap.add_argument("--json", default="outputs/bench/keypoint_shapes.json")
@@ -97,9 +99,11 @@ def main(argv: list[str] | None = None) -> int:
         ann = Annotation(points=ref["lm"][0][SEL].tolist(), labels=list(NAMES), image_size=list(ref["rgb"].shape[1:3]),
                          landmarks=list(NAMES), image=ref["rgb"][0],
                          object_ids=[int(i) for i in a.object_ids.split(",")])
-        if not a.no_top_faces:  # as `annotate` does on a dataset with depth (lerobot_p3po/top_face.py)
+        if not a.no_top_faces:  # as `annotate` does on a dataset with depth and extrinsics (lerobot_p3po/top_face.py)
+            world = None if a.no_world_names else ref["T"]
             ann.top_face = face_coords(ref["depth"][0].astype(np.float32), ref["K"], ann.points_array,
-                                       ann.image_size, ann.object_ids)
+                                       ann.image_size, ann.object_ids, world)
+            ann.top_face_world = world is not None or None
         if a.starts:  # as `propagate` writes them on a training set of that many episodes
             ann.starts = measured_starts(KeypointPipeline(ann, PipelineSettings(options=options)),
                                          range(STARTS_SEED0, STARTS_SEED0 + a.starts))

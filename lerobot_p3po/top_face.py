@@ -12,8 +12,8 @@ centre and height; only its sides do not say how it is turned.
 An annotated point on a top face is kept as its place in that rectangle (each axis scaled to
 [-1, 1]: a corner is (+-1, +-1) on any rectangle); on a new frame the object's rectangle is measured
 again and the point put at the same place in it. Of the rectangle's four quarter turns, the one that
-puts the points nearest the correspondence's guess names the corners, so a cube's corners stay its
-corners whichever way it is turned, and a box's corners go to a cube's.
+puts the points nearest the correspondence's guess names the corners (or the world's axes, below),
+so a cube's corners stay its corners whichever way it is turned, and a box's corners go to a cube's.
 
 A rectangle that something above it cuts a little (the gripper in front of a cube at reset: the
 face's hull fills 0.79-0.81 of its rectangle there, a disc's 0.78-0.87) is told from a disc by what
@@ -23,13 +23,14 @@ its points are placed as on a rectangle: those on the cut side off by the covere
 there, against 3-5 px with the correspondence's layout).
 
 Which corner of a square is which is a convention (it looks the same turned by 90 degrees), and so is
-which end of a box. Named from the annotated object, a cube turned 40 degrees from it is as near one
-naming as the other, and the correspondence's guess, a few pixels off, picked the other on 8% of the
-axes lift's first frames of cubes (RESULTS, fortieth session), where the demonstrator grasps it the
-short way from the hand's rest pose. Where the camera's extrinsics are known the rectangle's frame is
-named after the world's axes instead (the robot's base: TopFace.world_turn), on the annotated frame
-and on each episode's first frame, so a cube's corners are named as its grasp turns whatever way the
-annotated object lay; later frames keep the turn nearest the tracker's points.
+which end of a box. Named from the annotated object, a cube turned 20-45 degrees from it is nearly as
+near another naming, and the correspondence's guess, a few pixels off, took another quarter turn on
+3-6 of 66 cubes' first frames (the axes lift under a box's annotation, seeds 5000-5119, RESULTS
+fortieth session), while the demonstrator grasps a cube the short way from the hand's rest pose: by
+the world's axes. Where the camera's extrinsics are known the rectangle's frame is named after the
+world's axes instead (the robot's base: TopFace.world_turn), on the annotated frame and on each
+episode's first frame, so a cube's corners are named as its grasp turns whichever way the annotated
+object lay; later frames keep the turn nearest the tracker's points.
 
 On a flat top that is no rectangle the points keep the correspondence's layout, moved so that the
 place of the annotated face's centre lands on the measured centre: a new shape's points then stand
