@@ -28,7 +28,8 @@ declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--
 declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
 # TRAIN_SEED: P3-PO's and the oracle's lerobot-train --seed (1000, LeRobot's default); another seed wants
-# another BENCH_OUT (its task folders may link the first one's demos, kp, oracle_data and annotation.json).
+# another BENCH_OUT (its task folders may link the first one's demos, kp, oracle_data and annotation.json;
+# its record and plot are written beside them, not into the committed ones).
 # RECORD_EXTRA: flags for the demonstrations only (the training set's variation, e.g. several instances:
 # RECORD_EXTRA='--env.object_scales=[0.8,1,1.2]'); the evaluation cells keep the task's flags.
 read -r -a RECORD_EXTRA <<< "${RECORD_EXTRA:-}"
@@ -118,8 +119,8 @@ for task in $TASKS; do
     done
   done
 done
-if [ ${#RECORD_EXTRA[@]} -eq 0 ]; then
+if [ ${#RECORD_EXTRA[@]} -eq 0 ] && [ "${TRAIN_SEED:-1000}" = 1000 ]; then
   $PY benchmarks/xarm_axes_table.py --out "$OUT"
-else  # another training set: its own record and plot, beside the folders, never the committed ones
+else  # another training set or seed: its own record and plot, beside the folders, never the committed ones
   $PY benchmarks/xarm_axes_table.py --out "$OUT" --record "$OUT/xarm_axes.json" --figure "$OUT/xarm_axes_success.png"
 fi
