@@ -78,8 +78,8 @@ class PipelineSettings:
     # first score, 55 px away, above redetect_far's bar (RESULTS, 30th session). 0: off.
     redetect_held: float = 0.5
     # Settling: on the `settle_frames` frames after an episode's first the correspondence looks
-    # again, and an object it finds farther than SETTLE_JUMP of the image diagonal from where the
-    # tracker put it is restarted there (same backends as re-detection). LeRobot's MetaWorld renders
+    # again, and an object whose centre it finds farther than SETTLE_JUMP of the image diagonal from
+    # where the tracker put it is restarted there (same backends as re-detection). LeRobot's MetaWorld renders
     # the reset frame before MetaWorld has moved the bodies it places through the model (pegs, goal
     # markers): they are drawn where the previous episode had them and jump on the next frame, often
     # not far enough for the tracker to lose them. One more correspondence an episode.
@@ -183,7 +183,9 @@ class KeypointPipeline:
         scores = list(self.correspondence.last_scores)
         jump = SETTLE_JUMP * float(np.hypot(*rgb.shape[:2]))
         for g, idx in enumerate(self.tracker.groups):
-            if np.linalg.norm(found[idx] - pts[idx], axis=1).mean() > jump:
+            # The object's centre, not its points: a face's corners named after the world's axes may lie
+            # a half turn from where the correspondence names them on an object that has not moved.
+            if np.linalg.norm(found[idx].mean(0) - pts[idx].mean(0)) > jump:
                 self._restart(rgb, g, found, scores, pts, vis)
 
     def _redetect_lost(self, rgb: np.ndarray, pts: np.ndarray, vis: np.ndarray) -> None:

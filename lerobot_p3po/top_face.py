@@ -303,14 +303,15 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
         return None
     # A cut face is taken for a rectangle on the episode's first frame or where that one was cut too:
     # a disc the hand covers later stays a disc.
-    if face.rectangle or (face.cut and (like is None or like.cut)):
-        if like is None and world_from_camera is not None:
-            turns = (face.world_turn(world_from_camera),)
-        else:
-            turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
-        options = [face.points(st, t) for t in turns]
-    else:
-        options = [face.centred(coords, guess, k)]
+    rectangle = face.rectangle or (face.cut and (like is None or like.cut))
+    turns = ((0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)) if rectangle else (None,)
+    options = [face.points(st, t) if rectangle else face.centred(coords, guess, k) for t in turns]
     shift = [float(np.linalg.norm(geometry.project(p, k) - guess, axis=1).mean()) for p in options]
     best = int(np.argmin(shift))
-    return (face, options[best]) if shift[best] <= max_shift else None
+    if shift[best] > max_shift:  # no turn of it is near the guess: another object, an occluder
+        return None
+    if rectangle and like is None and world_from_camera is not None:  # the guess found it, the world names it
+        # (a guess turned half a box the other way lies further from the named corners than max_shift:
+        # 10 px on a box turned -89 degrees, its named corners 0.1 px from the landmarks)
+        best = turns.index(face.world_turn(world_from_camera))
+    return face, options[best]

@@ -209,3 +209,35 @@ def test_a_cube_s_corners_are_named_after_the_world_s_axes_whichever_way_the_ann
             pipe.reset()
             err[named] = np.linalg.norm(pipe(rgb, depth, k, world).points_2d[:3] - gt[:3], axis=1).max()
         assert err[True] < 1.0 and err[False] > 5.0, (seed, err)
+
+
+@pytest.mark.parametrize("seed", [6015, 6058])  # boxes turned -84.0 and -89.1 degrees
+def test_a_box_turned_near_a_half_turn_keeps_its_world_named_corners_past_the_settling_frame(seed):
+    """Named from the annotated box (turned +9.6 degrees), a box turned past -80 is nearer the other
+    half turn (the corners 12 px off the landmarks); the guess, 15-17 px off, is still near enough for
+    the measured face to be the guessed object, and the world's axes name its corners, on the first frame and after the next frame's settling look (which
+    compares where the object is, not how its corners are named)."""
+    from lerobot_p3po.sims.xarm.expert import run_expert_episode
+
+    env = XarmLiftEnv(object="[cube,box]", object_yaw_range=45)
+    rgb, depth, k, gt = _reset(env, 0)
+    world = env.world_from_camera
+    ann = Annotation(points=gt.tolist(), labels=POINTS, image_size=list(rgb.shape[:2]), object_ids=[0, 0, 0, 1, 1],
+                     landmarks=POINTS, image=rgb, top_face_world=True)
+    ann.top_face = top_face.face_coords(depth, k, ann.points_array, ann.image_size, ann.object_ids, world)
+    env = XarmLiftEnv(object="box", object_yaw_range=90)
+    cols = [list(env.landmark_names).index(n) for n in POINTS[:3]]
+    err = {}
+    for named in (True, False):
+        ann.top_face_world = named or None
+        pipe = KeypointPipeline(ann, PipelineSettings())
+        pipe.reset()
+        errors = []
+
+        def step(obs, action, pipe=pipe, errors=errors):
+            f = pipe(obs["pixels"], obs["depth"][..., 0], obs["camera_intrinsics"].reshape(3, 3), world)
+            errors.append(np.linalg.norm(f.points_2d[:3] - obs["landmarks_px"].reshape(-1, 2)[cols], axis=1).max())
+
+        run_expert_episode(env, seed=seed, max_steps=4, on_step=step)
+        err[named] = errors
+    assert max(err[True]) < 1.0 and min(err[False]) > 8.0, err
