@@ -215,8 +215,9 @@ def test_a_cube_s_corners_are_named_after_the_world_s_axes_whichever_way_the_ann
 def test_a_box_turned_near_a_half_turn_keeps_its_world_named_corners_past_the_settling_frame(seed):
     """Named from the annotated box (turned +9.6 degrees), a box turned past -80 is nearer the other
     half turn (the corners 12 px off the landmarks); the guess, 15-17 px off, is still near enough for
-    the measured face to be the guessed object, and the world's axes name its corners, on the first frame and after the next frame's settling look (which
-    compares where the object is, not how its corners are named)."""
+    the measured face to be the guessed object, and the world's axes name its corners, on the first
+    frame and after the next frame's settling look (which compares where the object is, not how its
+    corners are named)."""
     from lerobot_p3po.sims.xarm.expert import run_expert_episode
 
     env = XarmLiftEnv(object="[cube,box]", object_yaw_range=45)
