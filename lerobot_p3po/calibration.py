@@ -22,6 +22,7 @@ import numpy as np
 from lerobot_p3po.errors import P3POError
 
 INFO_KEY = "camera_intrinsics"  # the key in a camera feature's info, as our sim recorder writes it
+EXTRINSICS_KEY = "camera_extrinsics"  # ... and its world_from_camera transform
 
 
 def _matrix(value, where: str) -> np.ndarray:
@@ -96,3 +97,17 @@ def resolve_intrinsics(features: dict, camera: str, flag: str | None) -> tuple[d
             out[cam] = check_matrix(k, cam, int(feat["shape"][0]), int(feat["shape"][1]))
     source = "--intrinsics" if camera in given else ("dataset info" if camera in out else "")
     return out, source
+
+
+def dataset_extrinsics(features: dict, camera: str, fix: str) -> np.ndarray | None:
+    """The camera's world_from_camera (4x4) from its feature info, None where the recording gave none;
+    a one-line error ending in `fix` (what to do) when it is no rigid transform."""
+    info = (features.get(camera) or {}).get("info") or {}
+    if EXTRINSICS_KEY not in info:
+        return None
+    t = np.asarray(info[EXTRINSICS_KEY], np.float64).reshape(4, 4)
+    r = t[:3, :3]
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
+        raise P3POError(f"{camera}'s {EXTRINSICS_KEY} is not a rigid world_from_camera transform (rotation "
+                        f"{r.round(3).tolist()}): {fix}")
+    return t

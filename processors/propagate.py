@@ -193,7 +193,6 @@ def check_inputs(cfg: PropagateConfig, dst_may_exist: bool = False) -> Inputs:
     for c, camera in sources.items():
         shape = feats[camera]["shape"]
         ann.for_camera(c).check_image_size(shape[0], shape[1], what=f"the dataset's {camera}")
-        cam_info = feats[camera].get("info") or {}
         depth_keys[c] = find_depth_key(feats, camera, cfg.depth_key if len(sources) == 1 else None) \
             if settings.depth == "dataset" else None
         k_of, src_of = calibration.resolve_intrinsics(feats, camera, cfg.intrinsics)
@@ -207,16 +206,10 @@ def check_inputs(cfg: PropagateConfig, dst_may_exist: bool = False) -> Inputs:
         extrinsics_of[c] = None
         # World-frame points need the extrinsics; an annotation whose top faces are named after the world's
         # axes uses them where the recording has them (top_face.py; else the correspondence names the corners).
-        if settings.frame == "world" or (ann.top_face_world and "camera_extrinsics" in cam_info):
-            if "camera_extrinsics" not in cam_info:
+        if settings.frame == "world" or ann.top_face_world:
+            t = calibration.dataset_extrinsics(feats, camera, "fix the recording's calibration or use --frame=camera")
+            if t is None and settings.frame == "world":
                 raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
-            t = np.asarray(cam_info["camera_extrinsics"], np.float64).reshape(4, 4)
-            r = t[:3, :3]
-            if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
-                raise P3POError(
-                    f"{camera}'s camera_extrinsics is not a rigid world_from_camera transform (rotation "
-                    f"{r.round(3).tolist()}): fix the recording's calibration or use --frame=camera"
-                )
             extrinsics_of[c] = t
     first = ann.camera_names[0]
     camera, depth_key, extrinsics = sources[first], depth_keys[first], extrinsics_of[first]

@@ -347,13 +347,15 @@ def _top_faces(ann: Annotation, frames: dict[str, Frame]) -> list | None:
     """Each point's place on its object's top face, from its camera's depth (None without depth), in
     the frame named after the world's axes where every such camera's extrinsics are known
     (ann.top_face_world)."""
+    from lerobot_p3po.calibration import dataset_extrinsics
     from lerobot_p3po.top_face import face_coords
 
     with_depth = [c for c in ann.camera_names if frames[c].depth is not None]
     if not with_depth:
         return None
     ann.validate()  # the callers' one-line errors for bad input, before any is measured
-    world = {c: _extrinsics(frames[c]) for c in with_depth}
+    world = {c: dataset_extrinsics(frames[c].features, frames[c].camera, "fix the recording's calibration")
+             for c in with_depth}
     if any(t is None for t in world.values()):
         world = dict.fromkeys(with_depth)
     out: list = [None] * ann.num_points
@@ -366,12 +368,6 @@ def _top_faces(ann: Annotation, frames: dict[str, Frame]) -> list | None:
         return None
     ann.top_face_world = all(t is not None for t in world.values()) or None
     return out
-
-
-def _extrinsics(f: Frame) -> np.ndarray | None:
-    """The camera's world_from_camera (4x4) from its feature info, where the recording gave one."""
-    t = ((f.features.get(f.camera) or {}).get("info") or {}).get("camera_extrinsics")
-    return None if t is None else np.asarray(t, np.float64).reshape(4, 4)
 
 
 def output_path(text: str) -> Path:
