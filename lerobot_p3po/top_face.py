@@ -304,8 +304,11 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     # A cut face is taken for a rectangle on the episode's first frame or where that one was cut too:
     # a disc the hand covers later stays a disc.
     rectangle = face.rectangle or (face.cut and (like is None or like.cut))
-    turns = ((0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)) if rectangle else (None,)
-    options = [face.points(st, t) if rectangle else face.centred(coords, guess, k) for t in turns]
+    if rectangle:
+        turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
+        options = [face.points(st, t) for t in turns]
+    else:
+        options = [face.centred(coords, guess, k)]
     shift = [float(np.linalg.norm(geometry.project(p, k) - guess, axis=1).mean()) for p in options]
     best = int(np.argmin(shift))
     if shift[best] > max_shift:  # no turn of it is near the guess: another object, an occluder

@@ -197,14 +197,14 @@ def test_a_cube_s_corners_are_named_after_the_world_s_axes_whichever_way_the_ann
     world = env.world_from_camera
     ann = Annotation(points=gt.tolist(), labels=POINTS, image_size=list(rgb.shape[:2]), object_ids=[0, 0, 0, 1, 1],
                      landmarks=POINTS, image=rgb)
+    faces = {named: top_face.face_coords(depth, k, ann.points_array, ann.image_size, ann.object_ids,
+                                         world if named else None) for named in (True, False)}
     for seed in (5038, 5089):  # cubes the guess named another way (benchmarks/RESULTS.md, fortieth session)
         rgb, depth, k, gt = _reset(env, seed)
         assert env.shape.name == "cube" and 28 < np.degrees(env.object_yaw) < 45
         err = {}
         for named in (True, False):
-            ann.top_face = top_face.face_coords(*_reset(env, 0)[1:3], ann.points_array, ann.image_size, ann.object_ids,
-                                                world if named else None)
-            ann.top_face_world = named or None
+            ann.top_face, ann.top_face_world = faces[named], named or None
             pipe = KeypointPipeline(ann, PipelineSettings())
             pipe.reset()
             err[named] = np.linalg.norm(pipe(rgb, depth, k, world).points_2d[:3] - gt[:3], axis=1).max()
