@@ -32,6 +32,14 @@ world's axes instead (the robot's base: TopFace.world_turn), on the annotated fr
 episode's first frame, so a cube's corners are named as its grasp turns whichever way the annotated
 object lay; later frames keep the turn nearest the tracker's points.
 
+A capsule lying on its side has no flat top, but the band of its top within FLAT_M is a stadium: an
+elongated face with rounded ends (its pixels stay away from its rectangle's corners, a rectangle's
+reach them). Its long side says how it is turned, and a rectangle's corners go where its straight
+sides end (`TopFace.sides`), where the capsule's corner landmarks are: a box annotation's corners land
+0.4-1.8 px from them on the sim's reset frames, 2-8 px with the box's template. A cube's template guesses
+a capsule's top centre 3-7 px off, on the table behind it or on its rounded side: on an episode's first
+frame a face whose sides name its turn is then looked for on two rings around the guess.
+
 On a flat top that is no rectangle the points keep the correspondence's layout, moved so that the
 place of the annotated face's centre lands on the measured centre: a new shape's points then stand
 on its top as exactly as a box's do (the policy trains on boxes' measured points, and met a
@@ -66,6 +74,12 @@ CUT = 0.1  # a face is cut by something above it when this share of its rim stan
 CUT_FILL = 0.75  # ... and its hull still fills this share of its rectangle: what is left of a square
 # is then a rectangle with a corner or strip off (0.79-0.81, xArm seeds 2013 and 2024 of the axes lift); a
 # cube covered half (seed 1010 of the plain lift: 0.66) leaves a shape whose rectangle is 8 x 5 cm on a 7 cm cube
+ROUNDED = 0.26  # a face is rounded when its pixels stay this far (a share of its short half side, on average)
+# from its rectangle's corners: the sim's boxes and cubes 0.03-0.21, discs 0.34-0.44, hexagons 0.41-0.50,
+# a lying capsule's top 0.30-0.76 (reset frames, seeds 97000-97039)
+STADIUM_ASPECT = 0.7  # ... and a stadium when it is rounded and this elongated (capsules 0.31-0.55; hexagons,
+STADIUM_FILL = 0.7  # discs 0.81 and more) and its hull fills this share of its rectangle (capsules 0.73-0.90)
+SEEDS_PX = (3, 6)  # on an episode's first frame, a face missed at the guess is looked for on rings of these radii
 ANGLES = np.deg2rad(np.arange(0.0, 90.0, 0.5))  # the rectangle's turns searched
 
 
@@ -78,6 +92,7 @@ class TopFace:
     support: float  # the support plane: the points p with p . normal == support
     fill: float = 1.0  # the share of the rectangle the face's convex hull fills
     above: float = 0.0  # the share of the face's rim (the pixels around it) that stands above its top
+    rounded: float = 0.0  # how far the face's pixels stay from its rectangle's corners (share of the short half side)
 
     @property
     def cut(self) -> bool:
@@ -88,7 +103,20 @@ class TopFace:
     @property
     def rectangle(self) -> bool:
         """Whether the face is a rectangle (a box's, a cube's), whose sides say how it is turned."""
-        return self.fill >= RECTANGLE
+        return self.fill >= RECTANGLE and not self.stadium  # a long capsule's band fills 0.90
+
+    @property
+    def stadium(self) -> bool:
+        """Whether the face is an elongated top with rounded ends (a capsule lying down): its long side
+        says how it is turned, and its corners are where its straight sides end (`sides`)."""
+        return (self.rounded >= ROUNDED and self.aspect < STADIUM_ASPECT and self.fill >= STADIUM_FILL
+                and self.above < CUT)
+
+    @property
+    def sides(self) -> np.ndarray:
+        """(2,) half sides of the rectangle the points' places are scaled to: the face's rectangle, or on a
+        stadium the one its straight sides span (each end's round part, as wide as the face, left out)."""
+        return np.array([self.half[0] - self.half[1], self.half[1]]) if self.stadium else self.half
 
     @property
     def hull_area(self) -> float:
@@ -133,7 +161,7 @@ class TopFace:
     def _turned(self, turn: int):
         """((x axis, its half side), (y axis, its half side)) of the rectangle turned by `turn` quarter turns."""
         a, b = self.axes
-        ha, hb = self.half
+        ha, hb = self.sides
         return (((a, ha), (b, hb)), ((b, hb), (-a, ha)), ((-a, ha), (-b, hb)), ((-b, hb), (a, ha)))[turn % 4]
 
     def points(self, coords: np.ndarray, turn: int = 0) -> np.ndarray:
@@ -244,10 +272,13 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopF
     if half[1] > half[0]:  # the long side first
         along, across, half = across, -along, half[::-1]
     level = float(np.median(fp @ normal))
+    uv = np.stack([(fp - c2[0] * e1 - c2[1] * e2) @ along, (fp - c2[0] * e1 - c2[1] * e2) @ across], 1)
+    gaps = [np.min(np.hypot(uv[:, 0] - sx * half[0], uv[:, 1] - sy * half[1])) for sx in (-1, 1) for sy in (-1, 1)]
+    rounded = float(np.mean(gaps) / half[1])
     rim = ndimage.binary_dilation(face) & ~face & np.isfinite(height)
     above = float((height[rim] > top_h + FLAT_M).mean()) if rim.any() else 0.0
     return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal, offset, fill,
-                   above)
+                   above, rounded)
 
 
 def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size, object_ids=None,
@@ -287,34 +318,70 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     pixels); where both the annotated face and this one are elongated, only the turns that keep the
     long side long count (a box's quarter turn is another box); a rectangle cut by something above
     it (TopFace.cut) counts as one on the episode's first frame, and later where the first was cut
-    too. On another flat top the guess is centred on it (TopFace.centred). `like`: this episode's face
-    on an earlier frame; a face whose sides differ from its by more than SAME, or that is a rectangle
-    where that one was none or the other way round, is not taken (a hand covering part of it), unless
-    it uncovers that one (TopFace.uncovers: then it is the episode's face from this frame on).
+    too; a stadium (TopFace.stadium) as the rectangle its straight sides span. On the episode's first frame,
+    where the guess finds no face near it or a cut one, the nearest whole rectangle or stadium on rings
+    of SEEDS_PX around it counts. On another flat top the guess is centred on it (TopFace.centred).
+    `like`: this episode's face on an earlier frame; a face whose sides differ from its by more than
+    SAME, or that is a rectangle (a stadium) where that one was none or the other way round, is not taken
+    (a hand covering part of it), unless it uncovers that one (TopFace.uncovers: then it is the
+    episode's face from this frame on).
     `world_from_camera`, for places read in the world-named frame (face_coords): on the episode's first
     frame the turn is the one named after the world's axes, not the guess's (see the module's docstring)."""
     st = coords[:, :2]
-    face = measure(depth, k, guess[np.argmin(np.abs(st).max(1))], like)
+    seed = guess[np.argmin(np.abs(st).max(1))]
+    face = measure(depth, k, seed, like)
+    if like is None:  # the episode's first frame
+        placed = _place(face, st, coords, guess, k, None)
+        if placed is not None and placed[0] <= max_shift and not face.cut:
+            return _named(placed, max_shift, world_from_camera)
+        # No face at the guess, or one cut by something above it: a guess a few pixels off a small top
+        # (a capsule's under a cube's template: its centre on the table behind it, or on the rounded
+        # side, where the flat band at the seed's height is a strip of the side, "cut" by the top above
+        # it) finds it around it. Only a whole rectangle or stadium counts there: a cube the gripper
+        # covers stays cut, and a disc found at the guess is kept (not a distractor's cube beside it).
+        ring = np.deg2rad(np.arange(0, 360, 45))
+        seeds = [seed + r * np.array([np.cos(a), np.sin(a)]) for r in SEEDS_PX for a in ring]
+        around = [p for p in (_place(measure(depth, k, q), st, coords, guess, k, None) for q in seeds)
+                  if p and (p[1].rectangle or p[1].stadium) and p[0] <= max_shift]
+        return _named(min(around, key=lambda p: p[0]) if around else placed, max_shift, world_from_camera)
     if face is None:
         return None
     if like is not None and not face.uncovers(like) and (
-            face.rectangle != like.rectangle  # a hand cutting into a box's face
+            face.rectangle != like.rectangle or face.stadium != like.stadium  # a hand cutting into a box's face
             or np.any(np.abs(face.half - like.half) > SAME * like.half)):
         return None
+    return _named(_place(face, st, coords, guess, k, like), max_shift, world_from_camera, like)
+
+
+def _place(face: TopFace | None, st: np.ndarray, coords: np.ndarray, guess: np.ndarray, k: np.ndarray,
+           like: TopFace | None):
+    """(shift from the guess, face, the points' places on it in the turn nearest the guess, the turns
+    tried or None) for place_group; None without a face."""
+    if face is None:
+        return None
     # A cut face is taken for a rectangle on the episode's first frame or where that one was cut too:
-    # a disc the hand covers later stays a disc.
-    rectangle = face.rectangle or (face.cut and (like is None or like.cut))
+    # a disc the hand covers later stays a disc. A stadium's places are read in its straight sides.
+    rectangle = face.rectangle or face.stadium or (face.cut and (like is None or like.cut))
     if rectangle:
         turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
         options = [face.points(st, t) for t in turns]
     else:
-        options = [face.centred(coords, guess, k)]
+        turns, options = None, [face.centred(coords, guess, k)]
     shift = [float(np.linalg.norm(geometry.project(p, k) - guess, axis=1).mean()) for p in options]
     best = int(np.argmin(shift))
-    if shift[best] > max_shift:  # no turn of it is near the guess: another object, an occluder
+    return shift[best], face, options, best, turns
+
+
+def _named(placed, max_shift: float, world_from_camera, like: TopFace | None = None):
+    """place_group's answer from _place's: None where it lies further than max_shift from the guess (or
+    there is no face); on the first frame with the camera's extrinsics the turn named after the world's axes."""
+    if placed is None:
         return None
-    if rectangle and like is None and world_from_camera is not None:  # the guess found it, the world names it
-        # (a guess turned half a box the other way lies further from the named corners than max_shift:
-        # 10 px on a box turned -89 degrees, its named corners 0.1 px from the landmarks)
+    shift, face, options, best, turns = placed
+    if shift > max_shift:  # no turn of it is near the guess: another object, an occluder
+        return None
+    if turns is not None and like is None and world_from_camera is not None:  # the guess found it, the world
+        # names it (a guess turned half a box the other way lies further from the named corners than
+        # max_shift: 10 px on a box turned -89 degrees, its named corners 0.1 px from the landmarks)
         best = turns.index(face.world_turn(world_from_camera))
     return face, options[best]

@@ -60,6 +60,19 @@ def test_a_disc_or_hexagon_is_a_flat_top_but_no_rectangle_and_the_table_and_thin
     assert top_face.measure(depth, k, np.array([-5.0, 10.0])) is None  # outside the image
 
 
+def test_a_lying_capsule_s_top_is_a_stadium_and_boxes_discs_and_hexagons_are_none():
+    """The flat band along a lying capsule's top has rounded ends: its pixels stay away from its
+    rectangle's corners (boxes' and cubes' reach them), and it is elongated (discs and hexagons are not)."""
+    kinds = {}
+    for name in ("capsule", "box", "cube", "cylinder", "prism"):
+        env = XarmLiftEnv(object=name, object_yaw_range=90)
+        faces = [top_face.measure(d, k, gt[0]) for d, k, gt in (_reset(env, s)[1:] for s in range(3000, 3004))]
+        kinds[name] = [(f.stadium, f.rectangle) for f in faces]
+    assert kinds["capsule"] == [(True, False)] * 4, kinds
+    assert kinds["box"] == kinds["cube"] == [(False, True)] * 4, kinds
+    assert kinds["cylinder"] == kinds["prism"] == [(False, False)] * 4, kinds
+
+
 def _annotation(env, seed):
     rgb, depth, k, gt = _reset(env, seed)
     ann = Annotation(points=gt.tolist(), labels=POINTS, image_size=list(rgb.shape[:2]), object_ids=[0, 0, 0, 1, 1],
@@ -112,6 +125,40 @@ def test_the_pipeline_centres_a_box_s_points_on_a_new_shape_s_flat_top(name):
             pipe.reset()
             err[on].append(np.linalg.norm(pipe(rgb, depth, k).points_2d[0] - gt[0]))
     assert np.median(err[True]) < 0.7 and np.median(err[False]) > 2 * np.median(err[True]), err
+
+
+def test_a_box_s_corners_go_where_a_lying_capsule_s_straight_sides_end():
+    """A capsule's corner landmarks lie where its straight part ends (lerobot_p3po/sims/xarm/objects.py):
+    a box's corners placed at the stadium's straight sides land within 2 px of them, where the box's
+    template puts them 2-8 px off."""
+    ann = _annotation(XarmLiftEnv(object="[cube,box]", object_yaw_range=45), 0)
+    env = XarmLiftEnv(object="capsule", object_yaw_range=90)
+    err = {True: [], False: []}
+    for seed in range(3000, 3006):
+        rgb, depth, k, gt = _reset(env, seed)
+        for on in (True, False):
+            pipe = KeypointPipeline(ann, PipelineSettings(top_faces=on))
+            pipe.reset()
+            err[on].append(np.linalg.norm(pipe(rgb, depth, k, env.world_from_camera).points_2d[:3] - gt[:3], axis=1))
+    on, off = np.array(err[True]), np.array(err[False])
+    assert on.max() < 2.0 and np.median(off.max(1)) > 4.0, (on.round(1), off.round(1))
+
+
+@pytest.mark.parametrize("dy", [-5, 5])
+def test_a_guess_a_few_pixels_off_a_capsule_s_top_finds_it_around_the_guess(dy):
+    """The guess's centre 5 px behind the capsule (the table: no face) or in front of its top (its
+    rounded side, whose band at that height the top above "cuts"): the stadium is looked for around it."""
+    ann = _annotation(XarmLiftEnv(object="[cube,box]", object_yaw_range=45), 0)
+    coords = np.array(ann.top_face[:3])
+    env = XarmLiftEnv(object="capsule", object_yaw_range=90)
+    for seed in (3001, 3003):
+        rgb, depth, k, gt = _reset(env, seed)
+        guess = gt[:3] + [0.0, dy]
+        at = top_face.measure(depth, k, guess[0])
+        assert at is None or not at.stadium
+        face, cam = top_face.place_group(depth, k, coords, guess, 9.5, world_from_camera=env.world_from_camera)
+        assert face.stadium
+        assert np.linalg.norm(geometry.project(cam, k) - gt[:3], axis=1).max() < 2.0
 
 
 def test_a_resting_object_s_points_keep_their_place_on_its_face_frame_after_frame():

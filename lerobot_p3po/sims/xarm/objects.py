@@ -9,7 +9,8 @@ Landmarks, the same five names on every shape so that one annotation applies to 
   object_top_center        the centre of the top (the highest point above the centre)
   object_top_corner_SS     a point on the top's edge in the (+-x, +-y) quadrant (pp, pm, mm, mp):
                            the corner of a cube or box, the hexagon's vertex of a prism, the rim
-                           at 45 degrees of a cylinder, the end of the ridge of a capsule
+                           at 45 degrees of a cylinder, on a lying capsule where its straight part
+                           ends, 45 degrees down its side from the top
 """
 
 from __future__ import annotations
