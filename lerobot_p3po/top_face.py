@@ -36,9 +36,10 @@ A capsule lying on its side has no flat top, but the band of its top within FLAT
 elongated face with rounded ends (its pixels stay away from its rectangle's corners, a rectangle's
 reach them). Its long side says how it is turned, and a rectangle's corners go where its straight
 sides end (`TopFace.sides`), where the capsule's corner landmarks are: a box annotation's corners land
-0.4-1.8 px from them on the sim's reset frames, 2-8 px with the box's template. A cube's template guesses
-a capsule's top centre 3-7 px off, on the table behind it or on its rounded side: on an episode's first
-frame a face whose sides name its turn is then looked for on two rings around the guess.
+0.4-1.8 px from them on the sim's reset frames, 2-8 px with the box's template. A cube's or box's
+template guesses a capsule's top centre a few pixels off (0.6-4 px), on the table behind it or on its
+rounded side: on an episode's first frame a face whose sides name its turn is then looked for on two
+rings around the guess.
 
 On a flat top that is no rectangle the points keep the correspondence's layout, moved so that the
 place of the annotated face's centre lands on the measured centre: a new shape's points then stand
@@ -49,6 +50,7 @@ cylinder's template-placed ones 1-2 px off).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
@@ -272,9 +274,10 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopF
     if half[1] > half[0]:  # the long side first
         along, across, half = across, -along, half[::-1]
     level = float(np.median(fp @ normal))
-    uv = np.stack([(fp - c2[0] * e1 - c2[1] * e2) @ along, (fp - c2[0] * e1 - c2[1] * e2) @ across], 1)
-    gaps = [np.min(np.hypot(uv[:, 0] - sx * half[0], uv[:, 1] - sy * half[1])) for sx in (-1, 1) for sy in (-1, 1)]
-    rounded = float(np.mean(gaps) / half[1])
+    rel = fp - c2[0] * e1 - c2[1] * e2  # the face's pixels from its rectangle's centre
+    u, v = rel @ along, rel @ across
+    gaps = [np.min(np.hypot(u - sx * half[0], v - sy * half[1])) for sx in (-1, 1) for sy in (-1, 1)]
+    rounded = float(np.mean(gaps) / half[1])  # how far its corners are from the face
     rim = ndimage.binary_dilation(face) & ~face & np.isfinite(height)
     above = float((height[rim] > top_h + FLAT_M).mean()) if rim.any() else 0.0
     return TopFace(c2[0] * e1 + c2[1] * e2 + level * normal, np.stack([along, across]), half, normal, offset, fill,
@@ -332,7 +335,7 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     face = measure(depth, k, seed, like)
     if like is None:  # the episode's first frame
         placed = _place(face, st, coords, guess, k, None)
-        if placed is not None and placed[0] <= max_shift and not face.cut:
+        if placed is not None and placed.shift <= max_shift and not face.cut:
             return _named(placed, max_shift, world_from_camera)
         # No face at the guess, or one cut by something above it: a guess a few pixels off a small top
         # (a capsule's under a cube's template: its centre on the table behind it, or on the rounded
@@ -342,8 +345,8 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
         ring = np.deg2rad(np.arange(0, 360, 45))
         seeds = [seed + r * np.array([np.cos(a), np.sin(a)]) for r in SEEDS_PX for a in ring]
         around = [p for p in (_place(measure(depth, k, q), st, coords, guess, k, None) for q in seeds)
-                  if p and (p[1].rectangle or p[1].stadium) and p[0] <= max_shift]
-        return _named(min(around, key=lambda p: p[0]) if around else placed, max_shift, world_from_camera)
+                  if p and (p.face.rectangle or p.face.stadium) and p.shift <= max_shift]
+        return _named(min(around, key=lambda p: p.shift) if around else placed, max_shift, world_from_camera)
     if face is None:
         return None
     if like is not None and not face.uncovers(like) and (
@@ -353,10 +356,21 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     return _named(_place(face, st, coords, guess, k, like), max_shift, world_from_camera, like)
 
 
+class _Placed(NamedTuple):
+    """A group's points placed on a face (place_group): each option's (N, 3) points, the one nearest the
+    guess (`best`, `shift` pixels from it on average) and, on a face whose sides name its turn, the
+    quarter turns the options are in."""
+
+    shift: float
+    face: TopFace
+    options: list
+    best: int
+    turns: tuple | None
+
+
 def _place(face: TopFace | None, st: np.ndarray, coords: np.ndarray, guess: np.ndarray, k: np.ndarray,
-           like: TopFace | None):
-    """(shift from the guess, face, the points' places on it in the turn nearest the guess, the turns
-    tried or None) for place_group; None without a face."""
+           like: TopFace | None) -> _Placed | None:
+    """The group's points on `face` for place_group (None without a face)."""
     if face is None:
         return None
     # A cut face is taken for a rectangle on the episode's first frame or where that one was cut too:
@@ -369,10 +383,10 @@ def _place(face: TopFace | None, st: np.ndarray, coords: np.ndarray, guess: np.n
         turns, options = None, [face.centred(coords, guess, k)]
     shift = [float(np.linalg.norm(geometry.project(p, k) - guess, axis=1).mean()) for p in options]
     best = int(np.argmin(shift))
-    return shift[best], face, options, best, turns
+    return _Placed(shift[best], face, options, best, turns)
 
 
-def _named(placed, max_shift: float, world_from_camera, like: TopFace | None = None):
+def _named(placed: _Placed | None, max_shift: float, world_from_camera, like: TopFace | None = None):
     """place_group's answer from _place's: None where it lies further than max_shift from the guess (or
     there is no face); on the first frame with the camera's extrinsics the turn named after the world's axes."""
     if placed is None:
