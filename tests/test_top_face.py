@@ -111,10 +111,9 @@ def test_the_pipeline_puts_a_box_s_corners_on_a_turned_cube_s_corners(seed):
     assert err[True] < 0.5 and err[False] > 3.0, err
 
 
-@pytest.mark.parametrize("name", ["cylinder", "prism"])
-def test_the_pipeline_centres_a_box_s_points_on_a_new_shape_s_flat_top(name):
-    """The box's template guesses a new shape's top centre a pixel or two off; the flat top measured
-    from the depth puts it about half a pixel off (the corners keep the template's layout)."""
+def _new_shape_errors(name: str) -> dict:
+    """{top faces on: (6, 3)} pixel errors of a box annotation's object points on the first frames of
+    a new shape turned up to 90 degrees (seeds 3000-3005), with the top faces and without."""
     ann = _annotation(XarmLiftEnv(object="[cube,box]", object_yaw_range=45), 0)
     env = XarmLiftEnv(object=name, object_yaw_range=90)
     err = {True: [], False: []}
@@ -123,24 +122,25 @@ def test_the_pipeline_centres_a_box_s_points_on_a_new_shape_s_flat_top(name):
         for on in (True, False):
             pipe = KeypointPipeline(ann, PipelineSettings(top_faces=on))
             pipe.reset()
-            err[on].append(np.linalg.norm(pipe(rgb, depth, k).points_2d[0] - gt[0]))
-    assert np.median(err[True]) < 0.7 and np.median(err[False]) > 2 * np.median(err[True]), err
+            err[on].append(np.linalg.norm(pipe(rgb, depth, k, env.world_from_camera).points_2d[:3] - gt[:3], axis=1))
+    return {on: np.array(e) for on, e in err.items()}
+
+
+@pytest.mark.parametrize("name", ["cylinder", "prism"])
+def test_the_pipeline_centres_a_box_s_points_on_a_new_shape_s_flat_top(name):
+    """The box's template guesses a new shape's top centre a pixel or two off; the flat top measured
+    from the depth puts it about half a pixel off (the corners keep the template's layout)."""
+    err = _new_shape_errors(name)
+    on, off = err[True][:, 0], err[False][:, 0]
+    assert np.median(on) < 0.7 and np.median(off) > 2 * np.median(on), err
 
 
 def test_a_box_s_corners_go_where_a_lying_capsule_s_straight_sides_end():
     """A capsule's corner landmarks lie where its straight part ends (lerobot_p3po/sims/xarm/objects.py):
     a box's corners placed at the stadium's straight sides land within 2 px of them, where the box's
     template puts them 2-8 px off."""
-    ann = _annotation(XarmLiftEnv(object="[cube,box]", object_yaw_range=45), 0)
-    env = XarmLiftEnv(object="capsule", object_yaw_range=90)
-    err = {True: [], False: []}
-    for seed in range(3000, 3006):
-        rgb, depth, k, gt = _reset(env, seed)
-        for on in (True, False):
-            pipe = KeypointPipeline(ann, PipelineSettings(top_faces=on))
-            pipe.reset()
-            err[on].append(np.linalg.norm(pipe(rgb, depth, k, env.world_from_camera).points_2d[:3] - gt[:3], axis=1))
-    on, off = np.array(err[True]), np.array(err[False])
+    err = _new_shape_errors("capsule")
+    on, off = err[True], err[False]
     assert on.max() < 2.0 and np.median(off.max(1)) > 4.0, (on.round(1), off.round(1))
 
 
