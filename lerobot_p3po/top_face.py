@@ -37,9 +37,10 @@ elongated face with rounded ends (its pixels stay away from its rectangle's corn
 reach them). Its long side says how it is turned, and a rectangle's corners go where its straight
 sides end (`TopFace.sides`), where the capsule's corner landmarks are: a box annotation's corners land
 0.4-1.8 px from them on the sim's reset frames, 2-8 px with the box's template. A cube's or box's
-template guesses a capsule's top centre a few pixels off (0.6-4 px), on the table behind it or on its
-rounded side: on an episode's first frame a face whose sides name its turn is then looked for on two
-rings around the guess.
+template guesses a capsule's top centre a few pixels off (0.6-9 px on the axes lift's evaluation seeds,
+its corners up to 20 px), on the table behind it or on its rounded side: on an episode's first frame a
+face whose sides name its turn is then looked for on three rings around the guess, and the face found
+must hold the guess's centre (the most interior point), not all its points.
 
 On a flat top that is no rectangle the points keep the correspondence's layout, moved so that the
 place of the annotated face's centre lands on the measured centre: a new shape's points then stand
@@ -81,7 +82,7 @@ ROUNDED = 0.26  # a face is rounded when its pixels stay this far (a share of it
 # a lying capsule's top 0.30-0.76 (reset frames, seeds 97000-97039)
 STADIUM_ASPECT = 0.7  # ... and a stadium when it is rounded and this elongated (capsules 0.31-0.55; hexagons,
 STADIUM_FILL = 0.7  # discs 0.81 and more) and its hull fills this share of its rectangle (capsules 0.73-0.90)
-SEEDS_PX = (3, 6)  # on an episode's first frame, a face missed at the guess is looked for on rings of these radii
+SEEDS_PX = (3, 6, 9)  # on an episode's first frame, a face missed at the guess is looked for on rings of these radii
 ANGLES = np.deg2rad(np.arange(0.0, 90.0, 0.5))  # the rectangle's turns searched
 
 
@@ -323,7 +324,8 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     it (TopFace.cut) counts as one on the episode's first frame, and later where the first was cut
     too; a stadium (TopFace.stadium) as the rectangle its straight sides span. On the episode's first frame,
     where the guess finds no face near it or a cut one, the nearest whole rectangle or stadium on rings
-    of SEEDS_PX around it counts. On another flat top the guess is centred on it (TopFace.centred).
+    of SEEDS_PX around it counts; there "near" is the interior point's shift, not the mean's. On
+    another flat top the guess is centred on it (TopFace.centred).
     `like`: this episode's face on an earlier frame; a face whose sides differ from its by more than
     SAME, or that is a rectangle (a stadium) where that one was none or the other way round, is not taken
     (a hand covering part of it), unless it uncovers that one (TopFace.uncovers: then it is the
@@ -331,12 +333,15 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     `world_from_camera`, for places read in the world-named frame (face_coords): on the episode's first
     frame the turn is the one named after the world's axes, not the guess's (see the module's docstring)."""
     st = coords[:, :2]
-    seed = guess[np.argmin(np.abs(st).max(1))]
+    centre = int(np.argmin(np.abs(st).max(1)))  # the group's most interior point
+    seed = guess[centre]
     face = measure(depth, k, seed, like)
-    if like is None:  # the episode's first frame
-        placed = _place(face, st, coords, guess, k, None)
-        if placed is not None and placed.shift <= max_shift and not face.cut:
-            return _named(placed, max_shift, world_from_camera)
+    if like is None:  # the episode's first frame: the face must hold the guess's centre, not all its points
+        # (a box's template on a capsule guessed its corners up to 20 px off where its centre was 5-9 px
+        # off: the mean of the three missed max_shift, RESULTS forty-first session)
+        placed = _place(face, st, coords, guess, k, None, centre)
+        if placed is not None and placed.centre_shift <= max_shift and not face.cut:
+            return _named(placed, max_shift, world_from_camera, first=True)
         # No face at the guess, or one cut by something above it: a guess a few pixels off a small top
         # (a capsule's under a cube's template: its centre on the table behind it, or on the rounded
         # side, where the flat band at the seed's height is a strip of the side, "cut" by the top above
@@ -344,24 +349,26 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
         # covers stays cut, and a disc found at the guess is kept (not a distractor's cube beside it).
         ring = np.deg2rad(np.arange(0, 360, 45))
         seeds = [seed + r * np.array([np.cos(a), np.sin(a)]) for r in SEEDS_PX for a in ring]
-        around = [p for p in (_place(measure(depth, k, q), st, coords, guess, k, None) for q in seeds)
-                  if p and (p.face.rectangle or p.face.stadium) and p.shift <= max_shift]
-        return _named(min(around, key=lambda p: p.shift) if around else placed, max_shift, world_from_camera)
+        around = [p for p in (_place(measure(depth, k, q), st, coords, guess, k, None, centre) for q in seeds)
+                  if p and (p.face.rectangle or p.face.stadium) and p.centre_shift <= max_shift]
+        best = min(around, key=lambda p: p.shift) if around else placed  # all its points nearest the guess
+        return _named(best, max_shift, world_from_camera, first=True)
     if face is None:
         return None
     if like is not None and not face.uncovers(like) and (
             face.rectangle != like.rectangle or face.stadium != like.stadium  # a hand cutting into a box's face
             or np.any(np.abs(face.half - like.half) > SAME * like.half)):
         return None
-    return _named(_place(face, st, coords, guess, k, like), max_shift, world_from_camera, like)
+    return _named(_place(face, st, coords, guess, k, like, centre), max_shift, world_from_camera, like)
 
 
 class _Placed(NamedTuple):
     """A group's points placed on a face (place_group): each option's (N, 3) points, the one nearest the
-    guess (`best`, `shift` pixels from it on average) and, on a face whose sides name its turn, the
-    quarter turns the options are in."""
+    guess (`best`, `shift` pixels from it on average, `centre_shift` its most interior point's) and, on a
+    face whose sides name its turn, the quarter turns the options are in."""
 
     shift: float
+    centre_shift: float
     face: TopFace
     options: list
     best: int
@@ -369,7 +376,7 @@ class _Placed(NamedTuple):
 
 
 def _place(face: TopFace | None, st: np.ndarray, coords: np.ndarray, guess: np.ndarray, k: np.ndarray,
-           like: TopFace | None) -> _Placed | None:
+           like: TopFace | None, centre: int) -> _Placed | None:
     """The group's points on `face` for place_group (None without a face)."""
     if face is None:
         return None
@@ -381,18 +388,20 @@ def _place(face: TopFace | None, st: np.ndarray, coords: np.ndarray, guess: np.n
         options = [face.points(st, t) for t in turns]
     else:
         turns, options = None, [face.centred(coords, guess, k)]
-    shift = [float(np.linalg.norm(geometry.project(p, k) - guess, axis=1).mean()) for p in options]
-    best = int(np.argmin(shift))
-    return _Placed(shift[best], face, options, best, turns)
+    off = [np.linalg.norm(geometry.project(p, k) - guess, axis=1) for p in options]
+    best = int(np.argmin([o.mean() for o in off]))
+    return _Placed(float(off[best].mean()), float(off[best][centre]), face, options, best, turns)
 
 
-def _named(placed: _Placed | None, max_shift: float, world_from_camera, like: TopFace | None = None):
-    """place_group's answer from _place's: None where it lies further than max_shift from the guess (or
-    there is no face); on the first frame with the camera's extrinsics the turn named after the world's axes."""
+def _named(placed: _Placed | None, max_shift: float, world_from_camera, like: TopFace | None = None,
+           first: bool = False):
+    """place_group's answer from _place's: None where it lies further than max_shift from the guess (its
+    centre on the `first` frame) or there is no face; on the first frame with the camera's extrinsics the
+    turn named after the world's axes."""
     if placed is None:
         return None
-    shift, face, options, best, turns = placed
-    if shift > max_shift:  # no turn of it is near the guess: another object, an occluder
+    shift, centre_shift, face, options, best, turns = placed
+    if (centre_shift if first else shift) > max_shift:  # not near the guess: another object, an occluder
         return None
     if turns is not None and like is None and world_from_camera is not None:  # the guess found it, the world
         # names it (a guess turned half a box the other way lies further from the named corners than

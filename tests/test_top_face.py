@@ -161,6 +161,18 @@ def test_a_guess_a_few_pixels_off_a_capsule_s_top_finds_it_around_the_guess(dy):
         assert np.linalg.norm(geometry.project(cam, k) - gt[:3], axis=1).max() < 2.0
 
 
+def test_a_guess_whose_corners_are_far_off_still_finds_the_capsule_s_top_near_its_centre():
+    """A box's template on a capsule guessed a corner 16-20 px off where its centre was 5-9 px off (the
+    axes lift's evaluation seeds 2002, 2003, 2021, 2023, 2027): the face is taken by the centre's shift."""
+    ann = _annotation(XarmLiftEnv(object="[cube,box]", object_yaw_range=45), 0)
+    coords = np.array(ann.top_face[:3])
+    env = XarmLiftEnv(object="capsule", object_yaw_range=90)
+    rgb, depth, k, gt = _reset(env, 3001)
+    guess = gt[:3] + np.array([[0.0, -8.0], [2.0, -6.0], [14.0, -14.0]])  # the mean 10.9 px off: past 9.5
+    face, cam = top_face.place_group(depth, k, coords, guess, 9.5, world_from_camera=env.world_from_camera)
+    assert face.stadium and np.linalg.norm(geometry.project(cam, k) - gt[:3], axis=1).max() < 2.0
+
+
 def test_a_resting_object_s_points_keep_their_place_on_its_face_frame_after_frame():
     """Through the expert's approach to a turned cube, the points stay on the cube's measured face
     (3D within millimetres of the ground truth); without the faces the tracker's lifted points are
