@@ -341,7 +341,7 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
         # off: the mean of the three missed max_shift, RESULTS forty-first session)
         placed = _place(face, st, coords, guess, k, None, centre)
         if placed is not None and placed.centre_shift <= max_shift and not face.cut:
-            return _named(placed, max_shift, world_from_camera, first=True)
+            return _named(placed, max_shift, world_from_camera)
         # No face at the guess, or one cut by something above it: a guess a few pixels off a small top
         # (a capsule's under a cube's template: its centre on the table behind it, or on the rounded
         # side, where the flat band at the seed's height is a strip of the side, "cut" by the top above
@@ -352,7 +352,7 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
         around = [p for p in (_place(measure(depth, k, q), st, coords, guess, k, None, centre) for q in seeds)
                   if p and (p.face.rectangle or p.face.stadium) and p.centre_shift <= max_shift]
         best = min(around, key=lambda p: p.shift) if around else placed  # all its points nearest the guess
-        return _named(best, max_shift, world_from_camera, first=True)
+        return _named(best, max_shift, world_from_camera)
     if face is None:
         return None
     if like is not None and not face.uncovers(like) and (
@@ -393,15 +393,14 @@ def _place(face: TopFace | None, st: np.ndarray, coords: np.ndarray, guess: np.n
     return _Placed(float(off[best].mean()), float(off[best][centre]), face, options, best, turns)
 
 
-def _named(placed: _Placed | None, max_shift: float, world_from_camera, like: TopFace | None = None,
-           first: bool = False):
+def _named(placed: _Placed | None, max_shift: float, world_from_camera, like: TopFace | None = None):
     """place_group's answer from _place's: None where it lies further than max_shift from the guess (its
-    centre on the `first` frame) or there is no face; on the first frame with the camera's extrinsics the
-    turn named after the world's axes."""
+    centre on the first frame, where there is no `like`) or there is no face; on the first frame with the
+    camera's extrinsics the turn named after the world's axes."""
     if placed is None:
         return None
     shift, centre_shift, face, options, best, turns = placed
-    if (centre_shift if first else shift) > max_shift:  # not near the guess: another object, an occluder
+    if (centre_shift if like is None else shift) > max_shift:  # not near the guess: another object, an occluder
         return None
     if turns is not None and like is None and world_from_camera is not None:  # the guess found it, the world
         # names it (a guess turned half a box the other way lies further from the named corners than
