@@ -207,7 +207,8 @@ def check_inputs(cfg: PropagateConfig, dst_may_exist: bool = False) -> Inputs:
         # World-frame points need the extrinsics; an annotation whose top faces are named after the world's
         # axes uses them where the recording has them (top_face.py; else the correspondence names the corners).
         if settings.frame == "world" or ann.top_face_world:
-            t = calibration.dataset_extrinsics(feats, camera, "fix the recording's calibration or use --frame=camera")
+            fix = "fix the recording's calibration" + (" or use --frame=camera" if settings.frame == "world" else "")
+            t = calibration.dataset_extrinsics(feats, camera, fix)
             if t is None and settings.frame == "world":
                 raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
             extrinsics_of[c] = t
