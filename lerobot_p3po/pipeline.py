@@ -78,11 +78,14 @@ class PipelineSettings:
     # first score, 55 px away, above redetect_far's bar (RESULTS, 30th session). 0: off.
     redetect_held: float = 0.5
     # Settling: on the `settle_frames` frames after an episode's first the correspondence looks
-    # again, and an object whose centre it finds farther than SETTLE_JUMP of the image diagonal from
-    # where the tracker put it is restarted there (same backends as re-detection). LeRobot's MetaWorld renders
-    # the reset frame before MetaWorld has moved the bodies it places through the model (pegs, goal
-    # markers): they are drawn where the previous episode had them and jump on the next frame, often
-    # not far enough for the tracker to lose them. One more correspondence an episode.
+    # again, and an object whose centre it finds farther than SETTLE_JUMP of the image diagonal both
+    # from where it found it on the first frame and from where the tracker put it is restarted there
+    # (same backends as re-detection). LeRobot's MetaWorld renders the reset frame before MetaWorld
+    # has moved the bodies it places through the model (pegs, goal markers): they are drawn where the
+    # previous episode had them and jump on the next frame, often not far enough for the tracker to
+    # lose them. An object the correspondence sees where it saw it is not restarted: the tracker then
+    # holds what the first frame's top face placed, which can lie far from the correspondence's guess
+    # (a lying capsule under a box's template: 6-9 px at 224 px). One more correspondence an episode.
     settle_frames: int = 1
     # Top faces: with depth, the points the annotation has on an object's top face (measured from the
     # annotated frame's depth, top_face.py) are put at the same places on the top face each episode's
@@ -185,7 +188,9 @@ class KeypointPipeline:
         for g, idx in enumerate(self.tracker.groups):
             # The object's centre, not its points: a face's corners named after the world's axes may lie
             # a half turn from where the correspondence names them on an object that has not moved.
-            if np.linalg.norm(found[idx].mean(0) - pts[idx].mean(0)) > jump:
+            centre = found[idx].mean(0)
+            moved = np.linalg.norm(centre - self._first_found[idx].mean(0)) > jump
+            if moved and np.linalg.norm(centre - pts[idx].mean(0)) > jump:
                 self._restart(rgb, g, found, scores, pts, vis)
 
     def _redetect_lost(self, rgb: np.ndarray, pts: np.ndarray, vis: np.ndarray) -> None:
@@ -263,6 +268,7 @@ class KeypointPipeline:
         if self._frame == 0:
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)
+            self._first_found = pts.copy()  # the settling look's reference (before top faces move them)
             on_face = self._place_on_faces(rgb, pts, depth, intrinsics, world_from_camera)
             vis = np.asarray(self.tracker.init(rgb, pts), dtype=bool).reshape(-1)
             if self._redetect:

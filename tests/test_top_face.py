@@ -13,7 +13,11 @@ POINTS = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "
 
 
 def _reset(env, seed):
-    obs, _ = env.reset(seed=seed)
+    return _view(env, env.reset(seed=seed)[0])
+
+
+def _view(env, obs):
+    """(rgb, depth, intrinsics, the POINTS' true pixels) of an observation."""
     cols = [list(env.landmark_names).index(n) for n in POINTS]
     k = obs["camera_intrinsics"].reshape(3, 3)
     return obs["pixels"], obs["depth"][..., 0], k, obs["landmarks_px"].reshape(-1, 2)[cols]
@@ -171,6 +175,26 @@ def test_a_guess_whose_corners_are_far_off_still_finds_the_capsule_s_top_near_it
     guess = gt[:3] + np.array([[0.0, -8.0], [2.0, -6.0], [14.0, -14.0]])  # the mean 10.9 px off: past 9.5
     face, cam = top_face.place_group(depth, k, coords, guess, 9.5, world_from_camera=env.world_from_camera)
     assert face.stadium and np.linalg.norm(geometry.project(cam, k) - gt[:3], axis=1).max() < 2.0
+
+
+def test_the_settling_look_keeps_a_capsule_where_the_first_frame_put_it_on_its_top():
+    """The three-size lift's annotation (seed 0's larger cube) with where propagate found its points
+    start over its 30 demonstrations: on this capsule the template's centre lands 8 px off, the top
+    face puts the points within 2 px. Frame 1's settling look finds the template where frame 0 found
+    it: nothing jumped, nothing is restarted at the guess (a corner 19 px off when it was)."""
+    ann = _annotation(XarmLiftEnv(object="[cube,box]", object_yaw_range=45, object_scales=[0.8, 1, 1.2]), 0)
+    ann.starts = [[123.25, 131.81, 7.18], [111.37, 131.84, 8.03], [134.68, 132.06, 7.86],
+                  [172.25, 155.22, 10.99], [160.33, 169.56, 11.51]]
+    env = XarmLiftEnv(object="capsule", object_yaw_range=45, control_yaw=True)
+    rgb, depth, k, gt = _reset(env, 2002)
+    pipe = KeypointPipeline(ann, PipelineSettings())
+    pipe.reset()
+    errors = [np.linalg.norm(pipe(rgb, depth, k, env.world_from_camera).points_2d[:3] - gt[:3], axis=1)]
+    guess = np.asarray(pipe.correspondence(rgb), np.float32).reshape(-1, 2)[:3]
+    assert np.linalg.norm(guess.mean(0) - gt[:3].mean(0)) > 6.5  # past SETTLE_JUMP (6.3 px here)
+    rgb, depth, k, gt = _view(env, env.step(np.zeros(5, np.float32))[0])
+    errors.append(np.linalg.norm(pipe(rgb, depth, k).points_2d[:3] - gt[:3], axis=1))
+    assert np.max(errors) < 2.0, np.round(errors, 1)
 
 
 def test_a_resting_object_s_points_keep_their_place_on_its_face_frame_after_frame():
