@@ -305,9 +305,11 @@ def test_redetection_recovers_the_goal_marker_that_jumps_after_the_reset_frame(s
     rgb, _ = episode_frames(ds, 0, "observation.image")
     assert np.linalg.norm(truth[1] - truth[0]) > 30  # the marker jumps at the first step
     errors = {}
-    for every in (0, 5):
-        pipe = KeypointPipeline(ann, PipelineSettings(depth="none", redetect_every=every))
+    for every, settle in ((0, 0), (5, 0), (5, 1)):
+        pipe = KeypointPipeline(ann, PipelineSettings(depth="none", redetect_every=every, settle_frames=settle))
         pts = np.stack([pipe(frame, None, None).points_2d[0] for frame in rgb])
-        errors[every] = np.linalg.norm(pts[5:] - truth[5:], axis=1)
-    assert np.median(errors[0]) > 30  # without re-detection the point stays where the marker was
-    assert np.median(errors[5]) < 2
+        errors[every, settle] = np.linalg.norm(pts - truth, axis=1)
+    assert np.median(errors[0, 0][5:]) > 30  # without re-detection the point stays where the marker was
+    assert np.median(errors[5, 0][5:]) < 2
+    # The settling look (the default) sees the correspondence's marker move since frame 0: found on frame 1.
+    assert errors[5, 0][1] > 30 and errors[5, 1][1] < 3 and np.median(errors[5, 1][1:]) < 2, errors[5, 1][:8].round(1)
