@@ -190,7 +190,7 @@ def test_the_settling_look_keeps_a_capsule_where_the_first_frame_put_it_on_its_t
     pipe = KeypointPipeline(ann, PipelineSettings())
     pipe.reset()
     errors = [np.linalg.norm(pipe(rgb, depth, k, env.world_from_camera).points_2d[:3] - gt[:3], axis=1)]
-    guess = np.asarray(pipe.correspondence(rgb), np.float32).reshape(-1, 2)[:3]
+    guess = pipe._first_found[:3]  # the correspondence's frame-0 points, before the top face moved them
     assert np.linalg.norm(guess.mean(0) - gt[:3].mean(0)) > 6.5  # past SETTLE_JUMP (6.3 px here)
     rgb, depth, k, gt = _view(env, env.step(np.zeros(5, np.float32))[0])
     errors.append(np.linalg.norm(pipe(rgb, depth, k).points_2d[:3] - gt[:3], axis=1))
