@@ -135,5 +135,10 @@ for task in $TASKS; do
     esac
   done
 done
-# Every task measured so far (benchmarks/records/metaworld.json), not only this run's TASKS.
-$PY benchmarks/metaworld_table.py --out "$OUT"
+# Every task measured so far (benchmarks/records/metaworld.json), not only this run's TASKS. A scratch
+# BENCH_OUT gets its own record and plot beside its folders: its cells never enter the committed ones.
+if [ "$OUT" = benchmarks/out/mw ]; then
+  $PY benchmarks/metaworld_table.py --out "$OUT"
+else
+  $PY benchmarks/metaworld_table.py --out "$OUT" --record "$OUT/metaworld.json" --figure "$OUT/metaworld_success.png"
+fi

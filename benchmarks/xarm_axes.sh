@@ -27,9 +27,10 @@ METHODS=${METHODS:-p3po_arm oracle}
 declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false")
 declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
-# TRAIN_SEED: P3-PO's and the oracle's lerobot-train --seed (1000, LeRobot's default); another seed wants
-# another BENCH_OUT (its task folders may link the first one's demos, kp, oracle_data and annotation.json;
-# its record and plot are written beside them, not into the committed ones).
+# TRAIN_SEED: P3-PO's and the oracle's lerobot-train --seed (1000, LeRobot's default), ACT_SEED the image
+# baseline's (METHODS=act); another seed wants another BENCH_OUT (its task folders may link the first
+# one's demos, kp, oracle_data and annotation.json; its record and plot are written beside them, not
+# into the committed ones).
 # RECORD_EXTRA: flags for the demonstrations only (the training set's variation, e.g. several instances:
 # RECORD_EXTRA='--env.object_scales=[0.8,1,1.2]'); the evaluation cells keep the task's flags.
 read -r -a RECORD_EXTRA <<< "${RECORD_EXTRA:-}"
@@ -89,7 +90,7 @@ for task in $TASKS; do
         --num_episodes="$N_DEMOS" --seed=0 > "$d/record_96.log" 2>&1; }
       [ -d "$d/demos_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$d/demos_96" "$d/demos_96_rgb"
       train_baseline act "$d/train_act" "$d/train_act.log" "$ACT_STEPS" "$ACT_SAVE" "local/axes_${task}_96_rgb" \
-        "$d/demos_96_rgb"
+        "$d/demos_96_rgb" --seed="${ACT_SEED:-1000}"
       env_extra=("${ENV96[@]}")
     elif [ ! -d "$d/train_$m/$CK" ]; then
       rm -rf "$d/train_$m"
@@ -119,7 +120,7 @@ for task in $TASKS; do
     done
   done
 done
-if [ ${#RECORD_EXTRA[@]} -eq 0 ] && [ "${TRAIN_SEED:-1000}" = 1000 ]; then
+if [ ${#RECORD_EXTRA[@]} -eq 0 ] && [ "${TRAIN_SEED:-1000}" = 1000 ] && [ "${ACT_SEED:-1000}" = 1000 ]; then
   $PY benchmarks/xarm_axes_table.py --out "$OUT"
 else  # another training set or seed: its own record and plot, beside the folders, never the committed ones
   $PY benchmarks/xarm_axes_table.py --out "$OUT" --record "$OUT/xarm_axes.json" --figure "$OUT/xarm_axes_success.png"
