@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/seeds_table.py --cells benchmarks/out/seeds/cells \
         --methods p3po,act [--out benchmarks/out/seeds]
+    .venv/bin/python benchmarks/seeds_table.py --rows axes --record benchmarks/records/seeds_axes_scales.json \
+        --figure benchmarks/figures/seeds_axes_scales.png --cells ... --out ...   # the three-size axes lift
 
 Reads the cells of benchmarks/success_table.py named `<method>_s<seed>__<condition>` (one
 lerobot-eval per trained seed and condition) and writes seeds.md (a row per condition, a column per
@@ -31,7 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from metaworld_table import measured, merge_record
-from success_table import ROWS
+from success_table import ROWS as LIFT_ROWS
+
+# the conditions of each table: the main lift table's (success_table.py) and the axes lift's (xarm_axes.sh)
+AXES_ROWS = {"in_domain": "in-domain", "cylinder": "new shape: cylinder", "prism": "new shape: prism",
+             "capsule": "new shape: capsule", "yaw_90": "yaw +-90 (trained +-45)",
+             "cylinder_yellow_2_distractors": "yellow cylinder + 2 distractors"}
+TABLES = {"lift": LIFT_ROWS, "axes": AXES_ROWS}
 
 # legend names of the methods cells are named by (others are shown as named)
 LABELS = {"p3po": "P3-PO, defaults (points + state without the gripper)",
@@ -89,15 +97,19 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/out/seeds")
     p.add_argument("--record", default="benchmarks/records/seeds_lift.json")
     p.add_argument("--figure", default="benchmarks/figures/seeds_lift.png")
+    p.add_argument("--rows", default="lift", choices=sorted(TABLES), help="whose conditions: the main lift "
+                   "table's (success_table.py) or the axes lift's (xarm_axes.sh)")
+    p.add_argument("--title", default="xArm lift")
     p.add_argument("--versus", default="p3po,act",
                    help="A,B: also write A's lead over B per condition, in points, with its 95%% interval")
     a = p.parse_args()
+    rows = TABLES[a.rows]
     data = load(Path(a.cells), Path(a.record))
     methods = [m for m in a.methods.split(",") if m] or sorted(data)
     missing = [m for m in methods if m not in data]
     if missing:
         raise SystemExit(f"no cells for {missing} in {a.cells} (cells are named <method>_s<seed>__<condition>)")
-    conds = [c for c in ROWS if any(c in data[m] for m in methods)]
+    conds = [c for c in rows if any(c in data[m] for m in methods)]
     summary = {m: {} for m in methods}
     lines = ["| condition | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
     for c in conds:
@@ -113,12 +125,12 @@ def main() -> None:
                              "mean": mean, "ci95": [lo, hi]}
             ks = ", ".join(f"{sum(r)}/{len(r)}" for r in runs)
             row.append(f"{ks} -> {100 * mean:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]")
-        lines.append(f"| {ROWS[c]} | " + " | ".join(row) + " |")
+        lines.append(f"| {rows[c]} | " + " | ".join(row) + " |")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "seeds.md").write_text("\n".join(lines) + "\n")
     (out / "seeds.json").write_text(json.dumps(summary, indent=2) + "\n")
-    plot(summary, conds, Path(a.figure))
+    plot(summary, {c: rows[c] for c in conds}, Path(a.figure), a.title)
     print("\n".join(lines))
     a_, _, b_ = a.versus.partition(",")
     if a_ in data and b_ in data:
@@ -128,13 +140,14 @@ def main() -> None:
                 ra, rb = ([d[c][s] for s in sorted(d[c])] for d in (data[a_], data[b_]))
                 g, lo, hi = gap(ra, rb)
                 ci = f"[{100 * lo:+.0f}, {100 * hi:+.0f}]"
-                gaps.append(f"| {ROWS[c]} | {100 * g:+.0f} {ci} | {len(ra)} vs {len(rb)} |")
+                gaps.append(f"| {rows[c]} | {100 * g:+.0f} {ci} | {len(ra)} vs {len(rb)} |")
         (out / "seeds_gap.md").write_text("\n".join(gaps) + "\n")
         print("\n".join(gaps))
     print(f"wrote {out / 'seeds.md'}, {a.figure}")
 
 
-def plot(summary: dict, conds: list[str], path: Path) -> None:
+def plot(summary: dict, conds: dict[str, str], path: Path, title: str = "xArm lift") -> None:
+    """Bars per condition (`conds`: name -> label) and method, at the mean, the interval drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -151,11 +164,11 @@ def plot(summary: dict, conds: list[str], path: Path) -> None:
         n_seeds = max((len(summary[m][c]["per_seed"]) for c in summary[m]), default=0)
         ax.bar(x + (i - (len(methods) - 1) / 2) * w, mean, w, yerr=[mean - lo, hi - mean], capsize=3,
                label=f"{LABELS.get(m, m)}; {n_seeds} training seed{'s' * (n_seeds != 1)}")
-    ax.set_xticks(x, [ROWS[c] for c in conds], rotation=20, ha="right", fontsize=8)
+    ax.set_xticks(x, list(conds.values()), rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success (%), mean over training seeds")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=2)  # below: never over a bar
-    ax.set_title("xArm lift: success, 95% two-level bootstrap interval (seeds, episodes)")
+    ax.set_title(f"{title}: success, 95% two-level bootstrap interval (seeds, episodes)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
