@@ -4,8 +4,8 @@ Per episode: the first frame goes through semantic correspondence (annotation ->
 every later frame through the point tracker, one frame per step, as at deployment; an object the
 tracker has lost is looked for again by the correspondence (re-detection). Each frame's 2D points
 are lifted to 3D with depth and the camera intrinsics; points on a box's or cube's top face are put
-on the face measured from the depth, where it is seen whole, and on another flat top (a cylinder's,
-a prism's) centred on it (top_face.py).
+on the face measured from the depth, where it is seen whole, and mapped onto another flat top (a
+cylinder's, a prism's) radially about its centre (top_face.py).
 
 Several cameras (MultiCameraPipeline): one KeypointPipeline per camera of the annotation, each on its
 own stream (its frames, depth, intrinsics), and their points put back in annotation order.
@@ -90,7 +90,7 @@ class PipelineSettings:
     # Top faces: with depth, the points the annotation has on an object's top face (measured from the
     # annotated frame's depth, top_face.py) are put at the same places on the top face each episode's
     # first frame shows, turned as the correspondence found the object (within TOP_FACE_SHIFT of its
-    # guess; on a flat top that is no rectangle, the guess centred on it), and on every later frame
+    # guess; on a flat top that is no rectangle, mapped onto it radially), and on every later frame
     # where that face is measured again with the same sides (not covered) near the tracker's points,
     # or seen whole where the first frame saw it partly covered (it then becomes the episode's face);
     # such points take their 3D place on the face, not a depth reading at their pixel. Elsewhere the

@@ -42,10 +42,13 @@ its corners up to 20 px), on the table behind it or on its rounded side: on an e
 face whose sides name its turn is then looked for on three rings around the guess, and the face found
 must hold the guess's centre (the most interior point), not all its points.
 
-On a flat top that is no rectangle the points keep the correspondence's layout, moved so that the
-place of the annotated face's centre lands on the measured centre: a new shape's points then stand
-on its top as exactly as a box's do (the policy trains on boxes' measured points, and met a
-cylinder's template-placed ones 1-2 px off).
+On a flat top that is no rectangle (a disc, a hexagon) the annotated places are mapped onto it
+radially: each point keeps its direction from the centre, turned as the correspondence's guess lies,
+and its share of the way out (a rectangle's corner, on its edge, lands on the top's edge, where every
+shape's corner landmarks are), about the measured centre. A new shape's points then stand on its top
+as a box's do (the policy trains on boxes' measured points). Moving the guess's own layout onto the
+measured centre instead, as before the forty-third session, kept the cube template's corners where
+they fell on a disc, and the similarity fitted to them put the centre 1.5-2 px off on every cylinder.
 """
 
 from __future__ import annotations
@@ -149,17 +152,20 @@ class TopFace:
         return np.stack([d @ x / hx, d @ y / hy], 1)
 
     def centred(self, coords: np.ndarray, px: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """(N, 3) points of pixels `px` on the face's plane, moved so that their layout's centre is the
-        face's: the layout's centre is where the similarity (turn, scale, shift) that best maps the
-        points' annotated places `coords` ([s, t, aspect]) onto them puts the annotated face's centre."""
+        """(N, 3) points on a face that is no rectangle, from their annotated places `coords` ([s, t,
+        aspect]) and the guess's pixels `px`: each point in its annotated direction from the centre,
+        turned as the similarity that best maps the annotated places onto the guess turns them, at its
+        share of the way out (max |s|, |t|: 1 on the annotated rectangle's edge) of the face's reach."""
         p = self.ray_hit(px, k)
         w = coords[:, 0] + 1j * coords[:, 1] * coords[:, 2]  # the annotated places, in proportion
-        u, v = ((p - self.centre) @ self.axes.T).T  # the points' places in the face's plane, metres
+        u, v = ((p - self.centre) @ self.axes.T).T  # the guess's places in the face's plane, metres
         z = u + 1j * v
         wc, zc = w - w.mean(), z - z.mean()
-        scale = np.vdot(wc, zc) / max(float(np.vdot(wc, wc).real), 1e-12)  # z ~ scale * w + shift
-        shift = z.mean() - scale * w.mean()  # where the annotated centre (w = 0) lands
-        return p - shift.real * self.axes[0] - shift.imag * self.axes[1]
+        turn = np.vdot(wc, zc)  # the turn of the least-squares similarity z ~ a * w + b
+        turn = turn / abs(turn) if abs(turn) > 1e-12 else 1.0
+        out = np.abs(coords[:, :2]).max(1)  # each point's share of the way out to the edge
+        q = turn * self.half[0] * out * w / np.maximum(np.abs(w), 1e-9)
+        return self.centre + q.real[:, None] * self.axes[0] + q.imag[:, None] * self.axes[1]
 
     def _turned(self, turn: int):
         """((x axis, its half side), (y axis, its half side)) of the rectangle turned by `turn` quarter turns."""

@@ -131,12 +131,15 @@ def _new_shape_errors(name: str) -> dict:
 
 
 @pytest.mark.parametrize("name", ["cylinder", "prism"])
-def test_the_pipeline_centres_a_box_s_points_on_a_new_shape_s_flat_top(name):
+def test_the_pipeline_maps_a_box_s_points_onto_a_new_shape_s_flat_top(name):
     """The box's template guesses a new shape's top centre a pixel or two off; the flat top measured
-    from the depth puts it about half a pixel off (the corners keep the template's layout)."""
+    from the depth puts it a quarter of a pixel off, and the corners on the top's edge where the
+    shape's corner landmarks lie, within a pixel (the guess's own layout moved onto the measured centre,
+    the rule before: the cylinder's centre 0.6 px, its corners 2.1 px off)."""
     err = _new_shape_errors(name)
     on, off = err[True][:, 0], err[False][:, 0]
-    assert np.median(on) < 0.7 and np.median(off) > 2 * np.median(on), err
+    assert np.median(on) < 0.4 and np.median(off) > 2 * np.median(on), err
+    assert np.median(err[True][:, 1:]) < 1.2, err
 
 
 def test_a_box_s_corners_go_where_a_lying_capsule_s_straight_sides_end():
