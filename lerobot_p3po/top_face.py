@@ -151,11 +151,12 @@ class TopFace:
         d = self.ray_hit(px, k) - self.centre
         return np.stack([d @ x / hx, d @ y / hy], 1)
 
-    def centred(self, coords: np.ndarray, px: np.ndarray, k: np.ndarray) -> np.ndarray:
+    def radial(self, coords: np.ndarray, px: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(N, 3) points on a face that is no rectangle, from their annotated places `coords` ([s, t,
         aspect]) and the guess's pixels `px`: each point in its annotated direction from the centre,
         turned as the similarity that best maps the annotated places onto the guess turns them, at its
-        share of the way out (max |s|, |t|: 1 on the annotated rectangle's edge) of the face's reach."""
+        share of the way out (max |s|, |t|: 1 on the annotated rectangle's edge) of the face's reach from its
+        centre (its long half side: a disc's radius, a hexagon's vertices' distance)."""
         p = self.ray_hit(px, k)
         w = coords[:, 0] + 1j * coords[:, 1] * coords[:, 2]  # the annotated places, in proportion
         u, v = ((p - self.centre) @ self.axes.T).T  # the guess's places in the face's plane, metres
@@ -331,7 +332,7 @@ def place_group(depth: np.ndarray, k: np.ndarray, coords: np.ndarray, guess: np.
     too; a stadium (TopFace.stadium) as the rectangle its straight sides span. On the episode's first frame,
     where the guess finds no face near it or a cut one, the nearest whole rectangle or stadium on rings
     of SEEDS_PX around it counts; there "near" is the interior point's shift, not the mean's. On
-    another flat top the guess is centred on it (TopFace.centred).
+    another flat top the annotated places are mapped onto it radially (TopFace.radial).
     `like`: this episode's face on an earlier frame; a face whose sides differ from its by more than
     SAME, or that is a rectangle (a stadium) where that one was none or the other way round, is not taken
     (a hand covering part of it), unless it uncovers that one (TopFace.uncovers: then it is the
@@ -393,7 +394,7 @@ def _place(face: TopFace | None, st: np.ndarray, coords: np.ndarray, guess: np.n
         turns = (0, 2) if max(coords[0, 2], face.aspect) < SQUARE else (0, 1, 2, 3)
         options = [face.points(st, t) for t in turns]
     else:
-        turns, options = None, [face.centred(coords, guess, k)]
+        turns, options = None, [face.radial(coords, guess, k)]
     off = [np.linalg.norm(geometry.project(p, k) - guess, axis=1) for p in options]
     best = int(np.argmin([o.mean() for o in off]))
     return _Placed(float(off[best].mean()), float(off[best][centre]), face, options, best, turns)
