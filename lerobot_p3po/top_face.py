@@ -155,8 +155,8 @@ class TopFace:
         """(N, 3) points on a face that is no rectangle, from their annotated places `coords` ([s, t,
         aspect]) and the guess's pixels `px`: each point in its annotated direction from the centre,
         turned as the similarity that best maps the annotated places onto the guess turns them, at its
-        share of the way out (max |s|, |t|: 1 on the annotated rectangle's edge) of the face's reach from its
-        centre (its long half side: a disc's radius, a hexagon's vertices' distance)."""
+        share of the way out (max |s|, |t|: 1 on the annotated rectangle's edge) of the face's reach
+        from its centre (its long half side: a disc's radius, a hexagon's vertices' distance)."""
         p = self.ray_hit(px, k)
         w = coords[:, 0] + 1j * coords[:, 1] * coords[:, 2]  # the annotated places, in proportion
         u, v = ((p - self.centre) @ self.axes.T).T  # the guess's places in the face's plane, metres
