@@ -265,6 +265,9 @@ class KeypointPipeline:
         s = self.settings
         if self.depth_model is not None:
             depth = self.depth_model(rgb)
+        if hasattr(self.tracker, "geometry"):  # the world's vertical in this camera's frame: its turns' axis
+            up = None if world_from_camera is None else np.asarray(world_from_camera, np.float64).reshape(4, 4)[2, :3]
+            self.tracker.geometry(None if s.depth == "none" else depth, intrinsics, up)
         if self._frame == 0:
             self.annotation.check_image_size(*rgb.shape[:2], what="this camera's image")
             pts = np.asarray(self.correspondence(rgb), dtype=np.float32).reshape(-1, 2)

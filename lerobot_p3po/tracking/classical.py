@@ -13,7 +13,10 @@ this tracker follows OBJECTS, not pixels:
           far a point can jump in one frame beyond what its motion predicts). The score is NCC
           (edges, shading) plus the share of template samples still seen (a robust Welsch term: a
           sample covered by an occluder of any colour counts ~0 instead of dragging the match);
-          the current scale wins unless another clearly beats it. Each point is then
+          the current scale wins unless another clearly beats it. An object of 2+ points seen with
+          depth and the camera's pose (a hand) is lifted to 3D on its first frame and also turned
+          about the world's vertical while it moves (`turn_step_deg`, shape3d.py): a wrist's yaw
+          under an oblique camera is no turn of the image. Each point is then
           refined with a patch of its own surroundings, close to the object-level prediction
           (an object's parts may move a little on their own: closing fingers);
   occlude a point whose patch no longer matches (something in front of it) is flagged not visible
@@ -37,6 +40,7 @@ import numpy as np
 
 from lerobot_p3po.errors import P3POError
 from lerobot_p3po.imaging import build_model, channels, group_points, pinned, to_lab
+from lerobot_p3po.tracking.shape3d import Shape3D
 
 
 @dataclass
@@ -97,14 +101,16 @@ def rotation(angle: float) -> np.ndarray:
 
 
 def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sigma: float | None = None,
-            turn: np.ndarray | None = None):
+            turn: np.ndarray | None = None, q: np.ndarray | None = None):
     """Best placement (origin + integer offset, refined to sub-pixel) of a sparse template around
-    `origin` at `scale`, its sample offsets turned by the 2x2 `turn`. Returns (origin', score)."""
+    `origin` at `scale`, its sample offsets turned by the 2x2 `turn` (or given as `q`: a 3D shape's
+    projection). Returns (origin', score)."""
     w, tz, tsd = prep
     d = np.arange(-radius, radius + 1, dtype=np.float32)
     dx, dy = np.meshgrid(d, d)
     dx, dy = dx.ravel(), dy.ravel()
-    q = tmpl.q if turn is None else tmpl.q @ turn.T
+    if q is None:
+        q = tmpl.q if turn is None else tmpl.q @ turn.T
     x = origin[0] + dx[:, None] + scale * q[None, :, 0]
     y = origin[1] + dy[:, None] + scale * q[None, :, 1]
     smp = _sample(ch, x, y)
@@ -123,7 +129,8 @@ def _search(ch, origin, scale, tmpl: _Sparse, prep, ch_weights, radius: int, sig
 class _Object:
     """Tracking state of one group of points."""
 
-    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, aperture: float, outline=None):
+    def __init__(self, lab, pts, index, point_radius: int, max_samples: int, aperture: float, outline=None,
+                 geometry=None):
         m = build_model(lab, pts, index, outline)
         self.index, self.hue_ab, self.chroma = m.index, m.hue_ab, m.chroma
         self.flat = m.flat  # flat background or table: no search can place it, it is held
@@ -158,11 +165,23 @@ class _Object:
         # Placement: the template's centre lands at `centre_px`, scaled by `scale`, turned by `angle`.
         self.centre_px = np.array([x0, y0], np.float32) + self.centre
         self.scale, self.angle = 1.0, 0.0
+        # ... and with a 3D shape (2+ points, a frame with depth and the world's vertical) its offsets are
+        # the shape's turned by `yaw` and seen where it is (shape3d.py).
+        self.yaw = 0.0
+        self.shape = None if geometry is None or len(index) < 2 else Shape3D.lift(
+            *geometry, m.mask, np.array([x0, y0], np.float64), self.centre_px.astype(np.float64), q,
+            np.array(m.points_rel, np.float64) + np.array([x0, y0]))
         self.motion = np.zeros(2, np.float32)  # its last frame-to-frame motion (0 while held)
         self.init_score = None
         self.share = 1.0  # its last match's score, a share of its first
 
+    def offsets(self, yaw: float, at: np.ndarray) -> np.ndarray | None:
+        """The template's sample offsets turned by `yaw`, the object's origin at `at` (None: no shape)."""
+        return None if self.shape is None else self.shape.offsets(yaw, at)[0]
+
     def point(self, j: int) -> np.ndarray:
+        if self.shape is not None:
+            return self.centre_px + self.scale * self.shape.offsets(self.yaw, self.centre_px)[1][j]
         return self.centre_px + self.scale * rotation(self.angle) @ (self.points_rel[j] - self.centre)
 
 
@@ -190,6 +209,23 @@ class ClassicalTrackerOptions:
     better (benchmarks/RESULTS.md, session 7)."""
     angle_margin: float = 0.06
     """Another angle must beat the current one by this score (no drift of the angle under occlusion)."""
+    turn_step_deg: float = 6.0
+    """Turn about the world's vertical tried per frame either way, in `turn_looks` steps, by an object of
+    2+ points lifted to 3D (shape3d.py: the frames come with depth, intrinsics and extrinsics; not one
+    with a measured top face, which the pipeline places on that face) that moves by itself: it has not
+    stood still while another moved (what a hand comes to does not turn by itself: a carried cube
+    turned by its score's false peaks, the lift at twice the spawn range 0.995 -> 0.911 within 5 px) and
+    it moved `turn_min_motion_px` over its last frame. A wrist turns ~3 degrees a frame, and the score
+    of a turn has false peaks a step or two beside the true one. 0: no 3D shapes (the image template
+    only). On the xArm axes' +-90 degree turns, worst of 5 annotations: within 5 px 0.820 -> 0.909, the
+    hand's far fingertip 0.20 -> 0.55-0.67 (benchmarks/RESULTS.md, forty-fourth session)."""
+    turn_looks: int = 3
+    """Turns tried either way per frame: 1..turn_looks steps of turn_step_deg."""
+    turn_margin: float = 0.0
+    """Another turn must beat the current one by this score."""
+    turn_min_motion_px: float = 0.5
+    """An object that moved less than this (px) over its last frame is not turned: a thing at rest does not
+    turn, and its score's false peaks would turn it (a hand held still, the first frames' objects)."""
     refine_px: int = 3
     """Point refinement window, +- px around the object-level prediction."""
     point_radius: int = 6
@@ -239,6 +275,11 @@ class ClassicalTracker:
         )
         self.num_points = annotation.num_points
         self._objects: list[_Object] = []
+        self._geometry = None  # the latest frame's (depth, intrinsics, world's vertical): `geometry`
+        # Which objects get a 3D shape: not those with a measured top face (the annotation's top_face),
+        # which the pipeline places on that face, turn included, on every frame.
+        faces = getattr(annotation, "top_face", None) or [None] * self.num_points
+        self._lifted = [all(faces[i] is None for i in idx) for idx in self.groups]
         # Each object is learned afresh on each episode's first frame, with the annotation's model's
         # decision on a one-point outline (imaging.build_model): decided again per frame, a peg + wall
         # silhouette a little less grey than on the annotation kept the wall (assembly, RESULTS 28th).
@@ -248,6 +289,15 @@ class ClassicalTracker:
         self._outline = [None if ref is None or len(idx) > 1 else build_model(ref, annotation.points_array, idx).outline
                          for idx in self.groups]
 
+    def geometry(self, depth: np.ndarray | None, intrinsics: np.ndarray | None, up: np.ndarray | None) -> None:
+        """The next frame's z-depth (metres), intrinsics (3x3) and the world's vertical in its camera
+        frame: the objects of 2+ points learned on that frame (init, relocate) are lifted to 3D and
+        searched over turns (`turn_step_deg`). Any of them None: image templates only."""
+        ok = self.options.turn_step_deg > 0 and depth is not None and intrinsics is not None and up is not None
+        self._geometry = None if not ok else (np.asarray(depth, np.float32).squeeze(),
+                                              np.asarray(intrinsics, np.float64).reshape(3, 3),
+                                              np.asarray(up, np.float64).reshape(3))
+
     def init(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, np.float32).reshape(-1, 2)
         if len(pts) != self.num_points:
@@ -256,8 +306,8 @@ class ClassicalTracker:
         pts = np.clip(pts, 0, np.float32([w - 1, h - 1]))  # an object's model is learned from pixels inside the image
         lab = to_lab(image)
         opt = self.options
-        self._objects = [_Object(lab, pts, idx, opt.point_radius, opt.max_samples, opt.aperture, self._outline[g])
-                         for g, idx in enumerate(self.groups)]
+        self._objects = [_Object(lab, pts, idx, opt.point_radius, opt.max_samples, opt.aperture, self._outline[g],
+                                 self._geometry if self._lifted[g] else None) for g, idx in enumerate(self.groups)]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
         self.lost = np.zeros(len(self._objects), bool)
@@ -286,7 +336,7 @@ class ClassicalTracker:
         self.points[idx] = np.clip(np.asarray(points, np.float32).reshape(-1, 2), 0, np.float32([w - 1, h - 1]))
         opt = self.options
         o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples, opt.aperture,
-                    self._outline[group])
+                    self._outline[group], self._geometry if self._lifted[group] else None)
         self._objects[group] = o
         for m in self._recent:  # its motion starts afresh here
             m[group] = 0.0
@@ -360,22 +410,34 @@ class ClassicalTracker:
                 continue
             ch, off = crop
             origin = expected - off
-            best = (origin, -np.inf, o.scale, o.angle)
+            best = (origin, -np.inf, o.scale, o.angle, o.yaw)
             # The current scale and angle first: another must beat them clearly (no drift under
             # occlusion). Size changes slowly (a look every few frames); a wrist turns fast.
             looks = [(o.scale, o.angle, 0.0)]
             if self._frame % max(1, opt.scale_every) == 0:
                 looks += [(o.scale * (1 + d * opt.scale_step), o.angle, opt.scale_margin) for d in (-1, 1)]
-            step = np.deg2rad(opt.angle_step_deg)
+            step = np.deg2rad(opt.angle_step_deg) if o.shape is None else 0.0  # a 3D shape turns in 3D
             looks += [(o.scale, o.angle + d * step, opt.angle_margin) for d in ((-1, 1) if step else ())]
+            q = o.offsets(o.yaw, expected)  # a 3D shape's samples, seen where the object is expected
             for s, a, margin in looks:
                 turn = rotation(a) if a else None  # no turn: no matrix product per look
-                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
+                org, sc, border = _search(ch, origin, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn, q)
                 if border:  # moved further than the window: look once more around the new spot
-                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn)
+                    org, sc, _ = _search(ch, org, s, o.tmpl, o.prep, o.ch_weights, opt.search_px, sig, turn, q)
                 if sc > best[1] + margin:
-                    best = (org, sc, s, a)
-            org, sc, s, a = best
+                    best = (org, sc, s, a, o.yaw)
+            moves_itself = not self._waited[g].any()  # it never stood still while another moved
+            if o.shape is not None and moves_itself and float(np.linalg.norm(o.motion)) >= opt.turn_min_motion_px:
+                # Turns are tried where the looks above placed the object, +-1 px: a turn that could also
+                # move the template over the whole window took the hand onto a cube it had started over
+                # (RESULTS.md, forty-fourth session).
+                step = np.deg2rad(opt.turn_step_deg)
+                for yaw in [o.yaw + d * n * step for d in (-1, 1) for n in range(1, opt.turn_looks + 1)]:
+                    org, sc, _ = _search(ch, best[0], best[2], o.tmpl, o.prep, o.ch_weights, 1, sig, None,
+                                         o.offsets(yaw, expected))
+                    if sc > best[1] + opt.turn_margin:
+                        best = (org, sc, best[2], best[3], yaw)
+            org, sc, s, a, yaw = best
             if o.init_score is None:
                 o.init_score = max(sc, 1e-3)
             if sc < opt.lost_score * o.init_score:
@@ -394,7 +456,7 @@ class ClassicalTracker:
                 if lag > max(0.5, 0.5 * float(np.linalg.norm(lead.motion))):
                     org = o.centre_px + lead.motion - off
             o.motion = org + off - start
-            o.centre_px, o.scale, o.angle = org + off, s, a
+            o.centre_px, o.scale, o.angle, o.yaw = org + off, s, a, yaw
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
             turn = rotation(a) if a else None

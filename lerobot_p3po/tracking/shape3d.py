@@ -1,0 +1,94 @@
+"""An object's template lifted to 3D, for the classical tracker's turns about the world's vertical.
+
+A wrist's yaw seen by an oblique camera is no turn of the image: the hand's far finger swings
+behind the near one along an ellipse, and a template that only shifts, scales and turns in the image
+leaves the far fingertip 7-14 px off once the wrist has turned 20-40 degrees (benchmarks/RESULTS.md,
+forty-fourth session). So an object of 2+ points is lifted once, on the frame its model is learned,
+with that frame's depth and intrinsics: its template samples and its points become 3D offsets from
+its template's origin. Turned about the world's vertical (the camera's extrinsics give its direction)
+through the middle of its points and projected where the object is now, they give the template
+offsets and point offsets of any turn.
+
+Two things the depth image does not say, and the choices made:
+- A point seen beside a nearer surface reads that surface (the far finger's tip, a 1 px sliver beside
+  the palm, reads the palm 8 cm nearer). An object's points are taken to lie at one height, that of
+  its lowest point: fingertips, a flat top's centre and corners, a coaster's centre and rim do; the
+  misread point reads a surface above its own (the palm over a fingertip).
+- The sides the template did not see stay unmodelled: the samples are what the first frame showed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """3x3 rotation by `angle` radians about the unit vector `axis` (Rodrigues)."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]], np.float64)
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+@dataclass
+class Shape3D:
+    """Camera-frame 3D offsets of an object's template samples (S, 3) and points (k, 3) from its
+    template's origin, which lies at depth `z` on the first frame; `axis` is the offset of the turn's
+    axis (the points' middle), `up` the world's vertical in the camera frame."""
+
+    k: np.ndarray
+    z: float
+    up: np.ndarray
+    samples: np.ndarray
+    points: np.ndarray
+    axis: np.ndarray
+
+    @classmethod
+    def lift(cls, depth: np.ndarray, k: np.ndarray, up: np.ndarray, mask: np.ndarray, box_origin: np.ndarray,
+             origin: np.ndarray, samples: np.ndarray, points: np.ndarray) -> Shape3D | None:
+        """The shape of an object whose silhouette `mask` (its box's pixels, the box at `box_origin`)
+        and template origin `origin` (image px) are seen on a frame with z-depth `depth` (metres), with
+        sample offsets `samples` (S, 2, from the origin) and points (k, 2, image px). None where the
+        silhouette has too little valid depth to lift."""
+        x0, y0 = int(box_origin[0]), int(box_origin[1])
+        h, w = mask.shape
+        z = depth[y0 : y0 + h, x0 : x0 + w][mask]
+        z = z[np.isfinite(z) & (z > 0)]
+        if len(z) < 8:
+            return None
+        lo, zc, hi = np.percentile(z, [5, 50, 95])
+        kinv = np.linalg.inv(k)
+
+        def rays(px: np.ndarray) -> np.ndarray:  # (n, 2) image px -> (n, 3) camera rays with z = 1
+            return np.concatenate([px, np.ones((len(px), 1))], 1) @ kinv.T
+
+        def read(px: np.ndarray) -> np.ndarray:
+            u = np.clip(np.round(px[:, 0]).astype(int), 0, depth.shape[1] - 1)
+            v = np.clip(np.round(px[:, 1]).astype(int), 0, depth.shape[0] - 1)
+            d = depth[v, u].astype(np.float64)
+            return np.where(np.isfinite(d) & (d > 0), d, zc)
+
+        c3 = rays(origin[None])[0] * zc
+        # Samples: within the silhouette's depth range (its rim samples see what lies beyond it).
+        s3 = rays(origin + samples) * np.clip(read(origin + samples), lo, hi)[:, None]
+        # Points: on the horizontal plane through the lowest of them (the module's docstring).
+        r = rays(points)
+        p3 = r * np.clip(read(points), lo, hi)[:, None]  # a point a little off its object reads the table
+        along = r @ up
+        if np.all(np.abs(along) > 1e-3):  # no ray runs level with the plane
+            p3 = r * (float((p3 @ up).min()) / along)[:, None]
+        return cls(np.asarray(k, np.float64), float(zc), np.asarray(up, np.float64), s3 - c3, p3 - c3,
+                   (p3 - c3).mean(0))
+
+    def offsets(self, yaw: float, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Image offsets of the samples (S, 2) and points (k, 2) from the template's origin, the object
+        turned by `yaw` radians about the world's vertical, its origin seen at image px `at` (at the
+        first frame's depth: the tracker's scale stands for the change of depth)."""
+        c3 = np.linalg.inv(self.k) @ np.array([at[0], at[1], 1.0]) * self.z
+        r = about(self.up, yaw)
+        c = self.k @ c3
+        out = []
+        for x in (self.samples, self.points):
+            p = (c3 + self.axis + (x - self.axis) @ r.T) @ self.k.T
+            out.append((p[:, :2] / p[:, 2:3] - c[:2] / c[2]).astype(np.float32))
+        return out[0], out[1]

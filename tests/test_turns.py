@@ -1,0 +1,77 @@
+"""The classical tracker's 3D shapes (lerobot_p3po/tracking/shape3d.py): a hand lifted to 3D on the
+first frame and turned about the world's vertical follows a wrist's yaw that no turn of the image
+gives, on the xArm sim's oblique camera."""
+
+import numpy as np
+import pytest
+
+from lerobot_p3po import top_face
+from lerobot_p3po.annotation import Annotation
+from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
+from lerobot_p3po.sims.xarm.env import XarmLiftEnv
+from lerobot_p3po.sims.xarm.expert import run_expert_episode
+
+POINTS = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip", "right_fingertip"]
+LEFT = POINTS.index("left_fingertip")
+
+
+@pytest.fixture(scope="module")
+def turning():
+    """The expert's first 60 frames on seed 95000 (the keypoint benchmark's first turned episode: the
+    wrist turns ~36 degrees over its first 20 frames), with the world's camera pose."""
+    env = XarmLiftEnv(object="[cube,box]", object_yaw_range=90, control_yaw=True)
+    cols = [list(env.landmark_names).index(n) for n in POINTS]
+    frames = []
+    run_expert_episode(env, 95000, 60, lambda obs, _a: frames.append(
+        (obs["pixels"], obs["depth"][..., 0], obs["camera_intrinsics"].reshape(3, 3),
+         obs["landmarks_px"].reshape(-1, 2)[cols], obs["landmarks_3d"].reshape(-1, 3)[cols],
+         obs["landmarks_visible"][cols] > 0.5)))
+    world = env.world_from_camera.copy()
+    env.close()
+    return frames, world
+
+
+def _pipeline(frames, world, points=None, **tracker):
+    rgb, depth, k, gt, _, _ = frames[0]
+    points = gt if points is None else points
+    ann = Annotation(points=points.tolist(), labels=POINTS, image_size=list(rgb.shape[:2]), object_ids=[0, 0, 0, 1, 1],
+                     landmarks=POINTS, image=rgb)
+    ann.top_face = top_face.face_coords(depth, k, ann.points_array, ann.image_size, ann.object_ids, world)
+    ann.top_face_world = True
+    pipe = KeypointPipeline(ann, PipelineSettings(options={"tracker": tracker}))
+    pipe.reset()
+    return pipe
+
+
+def test_the_far_fingertip_is_lifted_at_the_near_one_s_height_not_at_the_palm_beside_it(turning):
+    """The far finger shows a 1-2 px sliver beside the palm: a click a pixel off it reads the palm, 5+ cm
+    nearer. Its 3D point is put at the near fingertip's height, within 1.5 cm of the landmark."""
+    frames, world = turning
+    rgb, depth, k, gt, gt3, _ = frames[0]
+    u, v = np.round(gt[LEFT]).astype(int)
+    near = [(du, dv) for du in (-1, 0, 1) for dv in (-1, 0, 1) if gt3[LEFT, 2] - depth[v + dv, u + du] > 0.05]
+    assert near, depth[v - 1 : v + 2, u - 1 : u + 2]
+    clicked = gt.copy()
+    clicked[LEFT] = [u + near[0][0], v + near[0][1]]
+    pipe = _pipeline(frames, world, clicked)
+    pipe(rgb, depth, k, world)
+    hand = pipe.tracker._objects[1]
+    shape = hand.shape
+    assert shape is not None
+    origin = np.linalg.inv(k) @ np.array([*hand.centre_px, 1.0]) * shape.z
+    lifted = origin + shape.points
+    assert np.linalg.norm(lifted - gt3[3:], axis=1).max() < 0.015, (lifted, gt3[3:])
+
+
+def test_a_turning_wrist_s_far_fingertip_is_followed_in_3d_where_the_image_template_loses_it(turning):
+    frames, world = turning
+    err = {}
+    for step in (6.0, 0.0):  # the default; no 3D shapes (the image template, as before)
+        pipe = _pipeline(frames, world, turn_step_deg=step)
+        left = []
+        for rgb, depth, k, gt, _, vis in frames:
+            f = pipe(rgb, depth, k, world)
+            if vis[LEFT]:
+                left.append(np.linalg.norm(f.points_2d[LEFT] - gt[LEFT]))
+        err[step] = np.median(left[20:])  # once the wrist has turned
+    assert err[6.0] < 4.0 and err[0.0] > 8.0, err
