@@ -142,7 +142,7 @@ class Inputs:
     depth_key: str | None  # with --depth=dataset: the first camera's
     intrinsics: dict[str, np.ndarray]  # per camera key (the propagated ones, and any --intrinsics names)
     intrinsics_source: str  # '--intrinsics', 'dataset info' or ''
-    extrinsics: np.ndarray | None  # the first camera's, with --frame=world or a world-named annotation
+    extrinsics: np.ndarray | None  # the first camera's, where the recording has them
     # Several cameras: each annotated camera -> the dataset camera read for it (the same key, unless
     # --camera renames a one-camera annotation's), and per annotated camera its depth key and extrinsics.
     sources: dict[str, str] = field(default_factory=dict)
@@ -203,15 +203,13 @@ def check_inputs(cfg: PropagateConfig, dst_may_exist: bool = False) -> Inputs:
                 f"lifting to 3D needs {camera}'s intrinsics and its info has no 'camera_intrinsics': pass "
                 "--intrinsics=fx,fy,cx,cy (or a JSON file of 3x3 matrices per camera), or use --depth=none (2D points)"
             )
-        extrinsics_of[c] = None
-        # World-frame points need the extrinsics; an annotation whose top faces are named after the world's
-        # axes uses them where the recording has them (top_face.py; else the correspondence names the corners).
-        if settings.frame == "world" or ann.top_face_world:
-            fix = "fix the recording's calibration" + (" or use --frame=camera" if settings.frame == "world" else "")
-            t = calibration.dataset_extrinsics(feats, camera, fix)
-            if t is None and settings.frame == "world":
-                raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
-            extrinsics_of[c] = t
+        # The extrinsics wherever the recording has them: world-frame points need them, an annotation whose
+        # top faces are named after the world's axes uses them (top_face.py), and the tracker turns a hand
+        # about the world's vertical with them (tracking/shape3d.py), in either output frame alike.
+        fix = "fix the recording's calibration" + (" or use --frame=camera" if settings.frame == "world" else "")
+        extrinsics_of[c] = calibration.dataset_extrinsics(feats, camera, fix)
+        if extrinsics_of[c] is None and settings.frame == "world":
+            raise P3POError(f"--frame=world needs 'camera_extrinsics' in {camera}'s info: use --frame=camera")
     first = ann.camera_names[0]
     camera, depth_key, extrinsics = sources[first], depth_keys[first], extrinsics_of[first]
     if cfg.push_to_hub:
