@@ -5,7 +5,7 @@ gives, on the xArm sim's oblique camera."""
 import numpy as np
 import pytest
 
-from lerobot_p3po import top_face
+from lerobot_p3po import geometry, top_face
 from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 from lerobot_p3po.sims.xarm.env import XarmLiftEnv
@@ -58,7 +58,7 @@ def test_the_far_fingertip_is_lifted_at_the_near_one_s_height_not_at_the_palm_be
     hand = pipe.tracker._objects[1]
     shape = hand.shape
     assert shape is not None
-    origin = np.linalg.inv(k) @ np.array([*hand.centre_px, 1.0]) * shape.z
+    origin = geometry.unproject(hand.centre_px[None], np.array([shape.z]), k)[0]
     lifted = origin + shape.points
     assert np.linalg.norm(lifted - gt3[3:], axis=1).max() < 0.015, (lifted, gt3[3:])
 

@@ -177,11 +177,12 @@ class _Object:
 
     def offsets(self, yaw: float, at: np.ndarray) -> np.ndarray | None:
         """The template's sample offsets turned by `yaw`, the object's origin at `at` (None: no shape)."""
-        return None if self.shape is None else self.shape.offsets(yaw, at)[0]
+        return None if self.shape is None else self.shape.offsets(self.shape.samples, yaw, at)
 
     def point(self, j: int) -> np.ndarray:
         if self.shape is not None:
-            return self.centre_px + self.scale * self.shape.offsets(self.yaw, self.centre_px)[1][j]
+            return self.centre_px + self.scale * self.shape.offsets(self.shape.points[j : j + 1], self.yaw,
+                                                                    self.centre_px)[0]
         return self.centre_px + self.scale * rotation(self.angle) @ (self.points_rel[j] - self.centre)
 
 

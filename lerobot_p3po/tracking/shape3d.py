@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lerobot_p3po.geometry import project, unproject
+
 
 def about(axis: np.ndarray, angle: float) -> np.ndarray:
     """3x3 rotation by `angle` radians about the unit vector `axis` (Rodrigues)."""
@@ -57,10 +59,9 @@ class Shape3D:
         if len(z) < 8:
             return None
         lo, zc, hi = np.percentile(z, [5, 50, 95])
-        kinv = np.linalg.inv(k)
 
         def rays(px: np.ndarray) -> np.ndarray:  # (n, 2) image px -> (n, 3) camera rays with z = 1
-            return np.concatenate([px, np.ones((len(px), 1))], 1) @ kinv.T
+            return unproject(px, np.ones(len(px)), k)
 
         def read(px: np.ndarray) -> np.ndarray:
             u = np.clip(np.round(px[:, 0]).astype(int), 0, depth.shape[1] - 1)
@@ -80,15 +81,10 @@ class Shape3D:
         return cls(np.asarray(k, np.float64), float(zc), np.asarray(up, np.float64), s3 - c3, p3 - c3,
                    (p3 - c3).mean(0))
 
-    def offsets(self, yaw: float, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Image offsets of the samples (S, 2) and points (k, 2) from the template's origin, the object
-        turned by `yaw` radians about the world's vertical, its origin seen at image px `at` (at the
-        first frame's depth: the tracker's scale stands for the change of depth)."""
-        c3 = np.linalg.inv(self.k) @ np.array([at[0], at[1], 1.0]) * self.z
-        r = about(self.up, yaw)
-        c = self.k @ c3
-        out = []
-        for x in (self.samples, self.points):
-            p = (c3 + self.axis + (x - self.axis) @ r.T) @ self.k.T
-            out.append((p[:, :2] / p[:, 2:3] - c[:2] / c[2]).astype(np.float32))
-        return out[0], out[1]
+    def offsets(self, x: np.ndarray, yaw: float, at: np.ndarray) -> np.ndarray:
+        """Image offsets from the template's origin of the 3D offsets `x` (this shape's `samples` or
+        `points`), the object turned by `yaw` radians about the world's vertical, its origin seen at image
+        px `at` (at the first frame's depth: the tracker's scale stands for the change of depth)."""
+        c3 = unproject(np.asarray(at, np.float64)[None], np.array([self.z]), self.k)[0]
+        turned = c3 + self.axis + (x - self.axis) @ about(self.up, yaw).T
+        return (project(turned, self.k) - project(c3[None], self.k)).astype(np.float32)
