@@ -145,6 +145,8 @@ class KeypointPipeline:
         # (tracker group, its point indices, their places on the face) of every group lying on one top face
         self._faces = [(g, idx, np.asarray([faces[i] for i in idx], np.float64)) for g, idx in enumerate(
                        self.tracker.groups if faces else []) if len(idx) > 1 and all(faces[i] is not None for i in idx)]
+        if hasattr(self.tracker, "placed"):  # the tracker does not turn what the faces place (classical.py)
+            self.tracker.placed = {g for g, _, _ in self._faces}
         # each face group's face this episode: its first frame's, or a later one that uncovered it
         self._episode_face: list = [None] * len(self._faces)
 

@@ -213,7 +213,7 @@ class ClassicalTrackerOptions:
     turn_step_deg: float = 6.0
     """Turn about the world's vertical tried per frame either way, in `turn_looks` steps, by an object of
     2+ points lifted to 3D (shape3d.py: the frames come with depth, intrinsics and extrinsics; not one
-    with a measured top face, which the pipeline places on that face) that moves by itself: it has not
+    the caller places itself, `placed`: the pipeline's objects on a measured top face) that moves by itself: it has not
     stood still while another moved (what a hand comes to does not turn by itself: a carried cube
     turned by its score's false peaks, the lift at twice the spawn range 0.995 -> 0.911 within 5 px) and
     it moved `turn_min_motion_px` over its last frame. A wrist turns ~3 degrees a frame, and the score
@@ -277,10 +277,9 @@ class ClassicalTracker:
         self.num_points = annotation.num_points
         self._objects: list[_Object] = []
         self._geometry = None  # the latest frame's (depth, intrinsics, world's vertical): `geometry`
-        # Which objects get a 3D shape: not those with a measured top face (the annotation's top_face),
-        # which the pipeline places on that face, turn included, on every frame.
-        faces = getattr(annotation, "top_face", None) or [None] * self.num_points
-        self._lifted = [all(faces[i] is None for i in idx) for idx in self.groups]
+        # Groups the caller places itself on every frame, turn included (the pipeline's objects on a
+        # measured top face, top_face.py): not lifted to a 3D shape here. Set before `init`.
+        self.placed: set[int] = set()
         # Each object is learned afresh on each episode's first frame, with the annotation's model's
         # decision on a one-point outline (imaging.build_model): decided again per frame, a peg + wall
         # silhouette a little less grey than on the annotation kept the wall (assembly, RESULTS 28th).
@@ -308,7 +307,7 @@ class ClassicalTracker:
         lab = to_lab(image)
         opt = self.options
         self._objects = [_Object(lab, pts, idx, opt.point_radius, opt.max_samples, opt.aperture, self._outline[g],
-                                 self._geometry if self._lifted[g] else None) for g, idx in enumerate(self.groups)]
+                                 None if g in self.placed else self._geometry) for g, idx in enumerate(self.groups)]
         self.points = pts.copy()
         self.visible = np.ones(self.num_points, bool)
         self.lost = np.zeros(len(self._objects), bool)
@@ -337,7 +336,7 @@ class ClassicalTracker:
         self.points[idx] = np.clip(np.asarray(points, np.float32).reshape(-1, 2), 0, np.float32([w - 1, h - 1]))
         opt = self.options
         o = _Object(to_lab(image), self.points, idx, opt.point_radius, opt.max_samples, opt.aperture,
-                    self._outline[group], self._geometry if self._lifted[group] else None)
+                    self._outline[group], None if group in self.placed else self._geometry)
         self._objects[group] = o
         for m in self._recent:  # its motion starts afresh here
             m[group] = 0.0
@@ -370,13 +369,13 @@ class ClassicalTracker:
         that fails: a track that stalls behind the hand no longer moves with it, and that is when it
         must follow the hand."""
         opt = self.options
-        if opt.carry_ratio == 0:
-            return list(self._carrier)  # off: every entry stays None
         motion = np.sum(self._recent, axis=0) if self._recent else np.zeros((len(self._objects), 2), np.float32)
-        one_point = np.array([len(o.index) < 2 for o in self._objects])
         moving = np.linalg.norm(motion, axis=1) >= opt.carry_min_px * opt.carry_frames
         if len(self._recent) == opt.carry_frames:  # a whole window: who stood still while whom moved
-            self._waited |= ~moving[:, None] & moving[None, :]
+            self._waited |= ~moving[:, None] & moving[None, :]  # (the 3D turns read it too)
+        if opt.carry_ratio == 0:
+            return list(self._carrier)  # off: every entry stays None
+        one_point = np.array([len(o.index) < 2 for o in self._objects])
         for g in range(len(self._objects)):
             apart = np.linalg.norm(motion - motion[g], axis=1)
             apart[g] = np.inf
