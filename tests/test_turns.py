@@ -75,3 +75,18 @@ def test_a_turning_wrist_s_far_fingertip_is_followed_in_3d_where_the_image_templ
                 left.append(np.linalg.norm(f.points_2d[LEFT] - gt[LEFT]))
         err[step] = np.median(left[20:])  # once the wrist has turned
     assert err[6.0] < 4.0 and err[0.0] > 8.0, err
+
+
+def test_a_lifted_hand_s_size_is_read_off_the_depth_image_not_searched(turning):
+    """The hand comes down 7 cm over the first 60 frames (its fingertips ~0.93 -> 1.03 m from the
+    camera): its scale follows the depth ratio within 2%, where the scale search drifts >4% (and trades
+    the difference against the turn)."""
+    frames, world = turning
+    off = {}
+    for depth_scale in (True, False):
+        pipe = _pipeline(frames, world, depth_scale=depth_scale)
+        for rgb, depth, k, _, _, _ in frames:
+            pipe(rgb, depth, k, world)
+        ratio = frames[0][4][3:, 2].mean() / frames[-1][4][3:, 2].mean()
+        off[depth_scale] = abs(pipe.tracker._objects[1].scale - ratio) / ratio
+    assert off[True] < 0.02 and off[False] > 0.04, off

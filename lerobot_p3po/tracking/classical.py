@@ -220,6 +220,12 @@ class ClassicalTrackerOptions:
     of a turn has false peaks a step or two beside the true one. 0: no 3D shapes (the image template
     only). On the xArm axes' +-90 degree turns, worst of 5 annotations: within 5 px 0.820 -> 0.909, the
     hand's far fingertip 0.20 -> 0.55-0.67 (benchmarks/RESULTS.md, forty-fourth session)."""
+    depth_scale: bool = True
+    """A lifted object's scale is read off each frame's depth (its first frame's depth over its depth
+    now, Shape3D.depth), not searched: a searched scale trades off against the turn (a hand coming
+    down, searched at 0.62 where its depth said 0.89, turned the wrong way to fit). Place training
+    set, 6 episodes: right fingertip within 5 px 0.72 -> 0.95; keypoint_shapes worst of 5: prism 0.941
+    -> 0.960, capsule 0.800 -> 0.848, rotated +-90 0.909 -> 0.884 (RESULTS.md, forty-fifth session)."""
     turn_looks: int = 3
     """Turns tried either way per frame: 1..turn_looks steps of turn_step_deg."""
     turn_margin: float = 0.0
@@ -414,7 +420,15 @@ class ClassicalTracker:
             # The current scale and angle first: another must beat them clearly (no drift under
             # occlusion). Size changes slowly (a look every few frames); a wrist turns fast.
             looks = [(o.scale, o.angle, 0.0)]
-            if self._frame % max(1, opt.scale_every) == 0:
+            z = None
+            if o.shape is not None and self._geometry is not None and opt.depth_scale:
+                # A lifted object's size is its distance, read off the depth image, not searched: a
+                # searched scale traded off against a wrong turn (the hand shrunk to 0.62 where its depth
+                # said 0.89; RESULTS.md, forty-fifth session).
+                z = o.shape.depth(self._geometry[0], o.centre_px, o.scale * o.offsets(o.yaw, o.centre_px), o.yaw)
+            if z is not None:
+                looks = [(o.shape.z / z, o.angle, 0.0)]
+            elif self._frame % max(1, opt.scale_every) == 0:
                 looks += [(o.scale * (1 + d * opt.scale_step), o.angle, opt.scale_margin) for d in (-1, 1)]
             step = np.deg2rad(opt.angle_step_deg) if o.shape is None else 0.0  # a 3D shape turns in 3D
             looks += [(o.scale, o.angle + d * step, opt.angle_margin) for d in ((-1, 1) if step else ())]

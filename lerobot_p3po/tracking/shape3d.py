@@ -7,7 +7,8 @@ forty-fourth session). So an object of 2+ points is lifted once, on the frame it
 with that frame's depth and intrinsics: its template samples and its points become 3D offsets from
 its template's origin. Turned about the world's vertical (the camera's extrinsics give its direction)
 through the middle of its points and projected where the object is now, they give the template
-offsets and point offsets of any turn.
+offsets and point offsets of any turn. Its distance on a later frame is read off that frame's depth
+(`depth`), so the tracker need not search its size.
 
 Two things the depth image does not say, and the choices made:
 - A point seen beside a nearer surface reads that surface (the far finger's tip, a 1 px sliver beside
@@ -44,6 +45,21 @@ class Shape3D:
     samples: np.ndarray
     points: np.ndarray
     axis: np.ndarray
+    inner: np.ndarray  # (S,) bool: the samples that read the object itself on the first frame
+
+    def depth(self, depth: np.ndarray, at: np.ndarray, q: np.ndarray, yaw: float) -> float | None:
+        """The depth of the object's origin on a frame with z-depth `depth`, its origin seen at image px
+        `at` and its samples at `at + q` (their image offsets there): each inner sample's reading less its
+        turned offset's depth, the median (a sample that now sees past the object or an occluder is
+        outvoted). None with too few valid readings."""
+        px = np.asarray(at, np.float64) + np.asarray(q, np.float64)
+        u = np.round(px[self.inner, 0]).astype(int)
+        v = np.round(px[self.inner, 1]).astype(int)
+        ok = (u >= 0) & (v >= 0) & (u < depth.shape[1]) & (v < depth.shape[0])
+        d = depth[v[ok], u[ok]].astype(np.float64)
+        dz = ((self.samples[self.inner][ok] - self.axis) @ about(self.up, yaw).T + self.axis)[:, 2]
+        good = np.isfinite(d) & (d > 0)
+        return float(np.median(d[good] - dz[good])) if good.sum() >= 8 else None
 
     @classmethod
     def lift(cls, depth: np.ndarray, k: np.ndarray, up: np.ndarray, mask: np.ndarray, box_origin: np.ndarray,
@@ -71,7 +87,8 @@ class Shape3D:
 
         c3 = rays(origin[None])[0] * zc
         # Samples: within the silhouette's depth range (its rim samples see what lies beyond it).
-        s3 = rays(origin + samples) * np.clip(read(origin + samples), lo, hi)[:, None]
+        zs = read(origin + samples)
+        s3 = rays(origin + samples) * np.clip(zs, lo, hi)[:, None]
         # Points: on the horizontal plane through the lowest of them (the module's docstring).
         r = rays(points)
         p3 = r * np.clip(read(points), lo, hi)[:, None]  # a point a little off its object reads the table
@@ -79,7 +96,7 @@ class Shape3D:
         if np.all(np.abs(along) > 1e-3):  # no ray runs level with the plane
             p3 = r * (float((p3 @ up).min()) / along)[:, None]
         return cls(np.asarray(k, np.float64), float(zc), np.asarray(up, np.float64), s3 - c3, p3 - c3,
-                   (p3 - c3).mean(0))
+                   (p3 - c3).mean(0), (zs >= lo) & (zs <= hi))
 
     def offsets(self, x: np.ndarray, yaw: float, at: np.ndarray) -> np.ndarray:
         """Image offsets from the template's origin of the 3D offsets `x` (this shape's `samples` or
