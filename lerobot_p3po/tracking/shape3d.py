@@ -26,6 +26,13 @@ import numpy as np
 
 from lerobot_p3po.geometry import project, unproject
 
+# An object's depth is read where this share of its samples agree within this many metres. A hand's
+# samples agree 0.66-0.96 within 2 cm on the xArm's turned lifts; one whose first frame's silhouette took
+# in the distractor it started over (seed 95403) falls from 0.9 to 0.1 as it leaves it (RESULTS.md,
+# forty-fifth session).
+DEPTH_TOL_M = 0.02
+DEPTH_AGREE = 0.6
+
 
 def about(axis: np.ndarray, angle: float) -> np.ndarray:
     """3x3 rotation by `angle` radians about the unit vector `axis` (Rodrigues)."""
@@ -51,7 +58,8 @@ class Shape3D:
         """The depth of the object's origin on a frame with z-depth `depth`, its origin seen at image px
         `at` and its samples at `at + q` (their image offsets there): each inner sample's reading less its
         turned offset's depth, the median (a sample that now sees past the object or an occluder is
-        outvoted). None with too few valid readings."""
+        outvoted). None with too few valid readings, or where they disagree: fewer than DEPTH_AGREE of
+        them within DEPTH_TOL_M of the median (a silhouette that took in what the object started over)."""
         px = np.asarray(at, np.float64) + np.asarray(q, np.float64)
         u = np.round(px[self.inner, 0]).astype(int)
         v = np.round(px[self.inner, 1]).astype(int)
@@ -59,7 +67,11 @@ class Shape3D:
         d = depth[v[ok], u[ok]].astype(np.float64)
         dz = ((self.samples[self.inner][ok] - self.axis) @ about(self.up, yaw).T + self.axis)[:, 2]
         good = np.isfinite(d) & (d > 0)
-        return float(np.median(d[good] - dz[good])) if good.sum() >= 8 else None
+        if good.sum() < 8:
+            return None
+        z = d[good] - dz[good]
+        m = float(np.median(z))
+        return m if float((np.abs(z - m) < DEPTH_TOL_M).mean()) >= DEPTH_AGREE else None
 
     @classmethod
     def lift(cls, depth: np.ndarray, k: np.ndarray, up: np.ndarray, mask: np.ndarray, box_origin: np.ndarray,
