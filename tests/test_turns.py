@@ -10,6 +10,7 @@ from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 from lerobot_p3po.sims.xarm.env import XarmLiftEnv
 from lerobot_p3po.sims.xarm.expert import run_expert_episode
+from lerobot_p3po.tracking.shape3d import Shape3D
 
 POINTS = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip", "right_fingertip"]
 LEFT = POINTS.index("left_fingertip")
@@ -77,16 +78,25 @@ def test_a_turning_wrist_s_far_fingertip_is_followed_in_3d_where_the_image_templ
     assert err[6.0] < 4.0 and err[0.0] > 8.0, err
 
 
-def test_a_lifted_hand_s_size_is_read_off_the_depth_image_not_searched(turning):
-    """The hand comes down 7 cm over the first 60 frames (its fingertips ~0.93 -> 1.03 m from the
-    camera): its scale follows the depth ratio within 2%, where the scale search drifts >4% (and trades
-    the difference against the turn)."""
-    frames, world = turning
-    off = {}
-    for depth_scale in (True, False):
-        pipe = _pipeline(frames, world, depth_scale=depth_scale)
-        for rgb, depth, k, _, _, _ in frames:
-            pipe(rgb, depth, k, world)
-        ratio = frames[0][4][3:, 2].mean() / frames[-1][4][3:, 2].mean()
-        off[depth_scale] = abs(pipe.tracker._objects[1].scale - ratio) / ratio
-    assert off[True] < 0.02 and off[False] > 0.04, off
+
+def test_a_lifted_object_s_distance_is_read_off_the_depth_image_where_its_samples_agree():
+    """Shape3D.depth: a flat 10 x 10 px object lifted at 1 m, seen again at 1.2 m (its samples' image
+    offsets 1/1.2 of the first frame's), reads 1.2 m; where half its samples see a surface 0.8 m behind
+    (a silhouette that took in what the object started over) the readings disagree: None."""
+    k = np.array([[100.0, 0, 32], [0, 100.0, 32], [0, 0, 1]])
+    mask = np.ones((10, 10), bool)
+    first = np.full((64, 64), 2.0, np.float32)
+    first[27:37, 27:37] = 1.0
+    vv, uu = np.nonzero(mask)
+    origin = np.array([31.5, 31.5])
+    samples = np.stack([uu + 27, vv + 27], 1) - origin
+    shape = Shape3D.lift(first, k, np.array([0.0, -1.0, 0.0]), mask, np.array([27.0, 27.0]), origin, samples,
+                         np.array([[29.0, 31.5], [34.0, 31.5]]))
+    assert shape is not None and abs(shape.z - 1.0) < 1e-6
+    farther = np.full((64, 64), 2.0, np.float32)
+    farther[28:36, 28:36] = 1.2  # the object, smaller in the image by 1 / 1.2
+    q = shape.offsets(shape.samples, 0.0, origin) / 1.2
+    assert abs(shape.depth(farther, origin, q, 0.0) - 1.2) < 0.005
+    half = farther.copy()
+    half[:, 32:] = 2.0
+    assert shape.depth(half, origin, q, 0.0) is None
