@@ -78,7 +78,6 @@ def test_a_turning_wrist_s_far_fingertip_is_followed_in_3d_where_the_image_templ
     assert err[6.0] < 4.0 and err[0.0] > 8.0, err
 
 
-
 def test_a_lifted_object_s_distance_is_read_off_the_depth_image_where_its_samples_agree():
     """Shape3D.depth: a flat 10 x 10 px object lifted at 1 m, seen again at 1.2 m (its samples' image
     offsets 1/1.2 of the first frame's), reads 1.2 m; where half its samples see a surface 0.8 m behind

@@ -224,7 +224,7 @@ class ClassicalTrackerOptions:
     """A lifted object's scale is read off each frame's depth (its first frame's depth over its depth
     now, Shape3D.depth), not searched: a searched scale trades off against the turn (a hand coming
     down, searched at 0.62 where its depth said 0.89, turned the wrong way to fit). Where the depth
-    readings disagree (Shape3D.depth) the scale is searched as before. Place task, 6 expert episodes:
+    readings disagree the scale is searched as before. Place task, 6 expert episodes:
     right fingertip within 5 px 0.72 -> 0.99; keypoint_shapes worst of 5 annotations: prism 0.941 ->
     0.961, capsule 0.800 -> 0.821, rotated +-90 0.909 -> 0.914 (RESULTS.md, forty-fifth session)."""
     turn_looks: int = 3
