@@ -24,7 +24,9 @@ METHODS=${METHODS:-p3po_arm oracle}
 # P3-PO's rows and their lerobot-train flags (the same keypoints): p3po is the paper's points only,
 # p3po_arm the policy's defaults (the points and the robot state without the gripper's opening: the hand's
 # place, and its turn where the action has one); p3po_state the whole state (FULL_STATE, with the gripper).
-declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false")
+# p3po_noise: the defaults + a 5 mm training offset per keypoint (a new object's other point layout).
+declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false"
+  [p3po_noise]="--policy.keypoint_noise_m=0.005")
 declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
 # TRAIN_SEED: P3-PO's and the oracle's lerobot-train --seed (1000, LeRobot's default), ACT_SEED the image
