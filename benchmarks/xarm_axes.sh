@@ -25,8 +25,9 @@ METHODS=${METHODS:-p3po_arm oracle}
 # p3po_arm the policy's defaults (the points and the robot state without the gripper's opening: the hand's
 # place, and its turn where the action has one); p3po_state the whole state (FULL_STATE, with the gripper).
 # p3po_noise: the defaults + a 5 mm training offset per keypoint (a new object's other point layout).
+# p3po_spread: the defaults + each handled object's points spread about their mean in training (x0.5-1.5).
 declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false"
-  [p3po_noise]="--policy.keypoint_noise_m=0.005")
+  [p3po_noise]="--policy.keypoint_noise_m=0.005" [p3po_spread]="--policy.object_scale_jitter=0.5")
 declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
 # TRAIN_SEED: P3-PO's and the oracle's lerobot-train --seed (1000, LeRobot's default), ACT_SEED the image

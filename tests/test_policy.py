@@ -144,6 +144,39 @@ def test_keypoint_noise_is_a_persistent_training_offset():
         small_config(keypoint_noise_m=-1.0)
 
 
+def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
+    """Training only: an object on a measured top face (points 0-2) is spread about its mean by one factor
+    per sample, over the whole history; the hand's point (3, no top face) is left as it is."""
+    torch.manual_seed(0)
+    ann = {"points": [[0, 0]] * K, "object_ids": [0, 0, 0, 1], "top_face": [[0, 0, 1], [1, 1, 1], [-1, -1, 1], None]}
+    policy = P3POPolicy(small_config(object_scale_jitter=0.4, annotation=ann))
+    batch = batch_for(policy.config, b=16)
+    seen, features = [], policy.point_features
+
+    def spy(kp, state=None):
+        seen.append(kp)
+        return features(kp, state)
+
+    policy.point_features = spy
+    policy.train()
+    policy.forward(batch)
+    before, after = (x.unflatten(-1, (-1, 3)) for x in (batch[OBS_KEYPOINTS], seen[-1]))
+    assert torch.equal(after[:, :, 3:], before[:, :, 3:])
+    assert torch.allclose(after[:, :, :3].mean(2), before[:, :, :3].mean(2), atol=1e-5)
+    mean = before[:, :, :3].mean(2, keepdim=True)
+    f = ((after[:, :, :3] - mean) / (before[:, :, :3] - mean)).flatten(1)  # (B, T*3*3): one factor a sample
+    assert torch.allclose(f, f[:, :1].expand_as(f), atol=1e-3)
+    assert 0.6 <= f.min() and f.max() <= 1.4 and f[:, 0].std() > 0.1
+    policy.eval()
+    policy.forward(batch)
+    assert torch.equal(seen[-1], batch[OBS_KEYPOINTS])
+    with pytest.raises(P3POError, match="top faces"):
+        P3POPolicy(small_config(object_scale_jitter=0.4, annotation={"points": [[0, 0]] * K, "object_ids": [0, 0, 1, 1],
+                                                                     "top_face": [None] * K}))
+    with pytest.raises(P3POError, match="object_scale_jitter"):
+        small_config(object_scale_jitter=1.5)
+
+
 def test_2d_points_are_read_as_two_values():
     """A --depth=none dataset's points (u, v, 0): the encoder reads K*2 values, z never matters, the
     graph holds pixel distances, the noise is in pixels and stays off z; the wrong unit is refused."""

@@ -65,6 +65,12 @@ class P3POConfig(PreTrainedConfig):
     """Training only: std (m) of a random offset per keypoint coordinate, shared by a sample's history; 0: off."""
     keypoint_noise_px: float = 0.0
     """The same for 2D keypoints (a --depth=none dataset), in pixels; 0: off."""
+    object_scale_jitter: float = 0.0
+    """Training only: each object's points (an annotation group whose points all lie on a measured top
+    face, `top_face`: not the hand) spread about their mean by a factor drawn in [1 - j, 1 + j], one per
+    sample and object, the same over its history; 0: off. The policy aims the hand with an object's
+    points as they lay on the training object: a cylinder's, closer together than the cube's, put it
+    2 cm off (RESULTS.md, forty-sixth session). Needs the dataset's annotation with top faces."""
     point_dim: int | None = None
     """Values per keypoint the encoder reads: 3 (x, y, z), or 2 (u, v: a --depth=none dataset, whose z is
     always 0); None: from the dataset's pipeline settings when training starts (older checkpoints: 3)."""
@@ -116,6 +122,8 @@ class P3POConfig(PreTrainedConfig):
                             "leave --policy.normalization_mapping at its default")
         if self.keypoint_noise_m < 0:
             raise P3POError(f"--policy.keypoint_noise_m={self.keypoint_noise_m} must be >= 0 (metres; 0: off)")
+        if not 0 <= self.object_scale_jitter < 1:
+            raise P3POError(f"--policy.object_scale_jitter={self.object_scale_jitter} must be in [0, 1) (0: off)")
         if self.keypoint_noise_px < 0:
             raise P3POError(f"--policy.keypoint_noise_px={self.keypoint_noise_px} must be >= 0 (pixels; 0: off)")
         if self.state_names is not None and self.use_state is False:

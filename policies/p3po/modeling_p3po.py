@@ -137,6 +137,34 @@ class PointPolicyNet(nn.Module):
         return self.act(self.attend(e, last_only=True)[:, -1])
 
 
+# ---- training augmentation ------------------------------------------------------------------
+def object_groups(config: P3POConfig) -> list[list[int]]:
+    """The point indices of each annotated object whose points all lie on a measured top face (the
+    things the hand handles; the hand's own points have no top face)."""
+    ann = config.annotation or {}
+    ids, faces = ann.get("object_ids"), ann.get("top_face")
+    groups = {}
+    for i, (g, face) in enumerate(zip(ids or [], faces or [], strict=False)):
+        groups.setdefault(g, []).append(i if face is not None else None)
+    out = [idx for idx in groups.values() if len(idx) > 1 and None not in idx]
+    if not out:
+        raise P3POError("--policy.object_scale_jitter needs the dataset's annotation with object ids and top "
+                        "faces (an object of 2+ points on a measured top): annotate with depth, or leave it 0")
+    return out
+
+
+def scale_objects(kp: Tensor, groups: list[list[int]], jitter: float) -> Tensor:
+    """(B, T, K*3) keypoints with each group's points spread about their mean by a factor in
+    [1 - jitter, 1 + jitter], one per sample and group, the same over the history."""
+    pts = kp.unflatten(-1, (-1, 3)).clone()  # (B, T, K, 3)
+    for idx in groups:
+        g = pts[:, :, idx]
+        mean = g.mean(2, keepdim=True)
+        f = 1 + jitter * (2 * torch.rand(len(kp), 1, 1, 1, device=kp.device, dtype=kp.dtype) - 1)
+        pts[:, :, idx] = mean + f * (g - mean)
+    return pts.flatten(-2)
+
+
 # ---- deployment -------------------------------------------------------------------------------
 class TemporalEnsembler:
     """Averages, for each executed step, every chunk that predicted it: the i-th oldest gets weight
@@ -187,6 +215,7 @@ class P3POPolicy(PreTrainedPolicy):
         # The values of each point the model reads: all 3, or (u, v) of 2D points (their z is always 0).
         coord_idx = torch.tensor([3 * i + c for i in range(k) for c in range(config.coords)])
         self.register_buffer("_coord_idx", coord_idx, persistent=False)  # moves with the model, not saved
+        self._objects = object_groups(config) if config.object_scale_jitter > 0 else []
         point_dim = k * config.coords if config.representation == "points" else k * (k - 1) // 2
         action_dim = config.output_features[ACTION].shape[0]
         self.model = PointPolicyNet(config, point_dim + self.state_dim, action_dim)
@@ -274,6 +303,8 @@ class P3POPolicy(PreTrainedPolicy):
             if self.config.coords == 2:
                 offset[..., 2::3] = 0.0  # a 2D point's z stays 0
             kp = kp + offset
+        if self.training and self._objects:
+            kp = scale_objects(kp, self._objects, self.config.object_scale_jitter)
         x = self.point_features(kp, batch.get(OBS_STATE))  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
         c, s = self.config.chunk_size, self.config.stride
