@@ -68,9 +68,9 @@ class P3POConfig(PreTrainedConfig):
     object_scale_jitter: float = 0.0
     """Training only: each object's points (an annotation group whose points all lie on a measured top
     face, `top_face`: not the hand) spread about their mean by a factor drawn in [1 - j, 1 + j], one per
-    sample and object, the same over its history; 0: off. The policy aims the hand with an object's
-    points as they lay on the training object: a cylinder's, closer together than the cube's, put it
-    2 cm off (RESULTS.md, forty-sixth session). Needs the dataset's annotation with top faces."""
+    sample and object, the same over its history; 0: off. Tried for the xArm place task's new object (the
+    hand lands 2 cm off a cylinder): 0.5 gave 22/30 against 21/30 without, the aim still 2 cm off, so
+    off by default (RESULTS.md, forty-sixth session). Needs the dataset's annotation with top faces."""
     point_dim: int | None = None
     """Values per keypoint the encoder reads: 3 (x, y, z), or 2 (u, v: a --depth=none dataset, whose z is
     always 0); None: from the dataset's pipeline settings when training starts (older checkpoints: 3)."""
