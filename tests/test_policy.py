@@ -164,9 +164,10 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
     assert torch.equal(after[:, :, 3:], before[:, :, 3:])
     assert torch.allclose(after[:, :, :3].mean(2), before[:, :, :3].mean(2), atol=1e-5)
     mean = before[:, :, :3].mean(2, keepdim=True)
-    f = ((after[:, :, :3] - mean) / (before[:, :, :3] - mean)).flatten(1)  # (B, T*3*3): one factor a sample
-    assert torch.allclose(f, f[:, :1].expand_as(f), atol=1e-3)
-    assert 0.6 <= f.min() and f.max() <= 1.4 and f[:, 0].std() > 0.1
+    x, y = (before[:, :, :3] - mean).flatten(1), (after[:, :, :3] - mean).flatten(1)  # (B, T*3*3)
+    f = (x * y).sum(1, keepdim=True) / (x * x).sum(1, keepdim=True)  # each sample's factor (least squares)
+    assert torch.allclose(y, f * x, atol=1e-5)  # one factor a sample, over its whole history
+    assert 0.6 <= f.min() and f.max() <= 1.4 and f.std() > 0.1
     policy.eval()
     policy.forward(batch)
     assert torch.equal(seen[-1], batch[OBS_KEYPOINTS])
