@@ -121,10 +121,8 @@ def test_loss_masks_padding_and_predicts_every_position():
     assert torch.allclose(policy.forward(batch)[0], loss_pad)
 
 
-def test_keypoint_noise_is_a_persistent_training_offset():
-    torch.manual_seed(0)
-    policy = P3POPolicy(small_config(keypoint_noise_m=0.01))
-    batch = batch_for(policy.config, b=8)
+def keypoints_read(policy: P3POPolicy, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """The keypoints the policy's encoder reads from `batch` in a training step and in evaluation."""
     seen, features = [], policy.point_features
 
     def spy(kp, state=None):
@@ -132,14 +130,21 @@ def test_keypoint_noise_is_a_persistent_training_offset():
         return features(kp, state)
 
     policy.point_features = spy
-    policy.train()
-    policy.forward(batch)
-    d = seen[-1] - batch[OBS_KEYPOINTS]
+    for mode in (True, False):
+        policy.train(mode)
+        policy.forward(batch)
+    return seen[0], seen[1]
+
+
+def test_keypoint_noise_is_a_persistent_training_offset():
+    torch.manual_seed(0)
+    policy = P3POPolicy(small_config(keypoint_noise_m=0.01))
+    batch = batch_for(policy.config, b=8)
+    training, evaluation = keypoints_read(policy, batch)
+    d = training - batch[OBS_KEYPOINTS]
     assert torch.allclose(d, d[:, :1].expand_as(d), atol=1e-6)  # the same offset over the whole history
     assert 0.007 < d[:, 0].std() < 0.013, d[:, 0].std()
-    policy.eval()
-    policy.forward(batch)
-    assert torch.equal(seen[-1], batch[OBS_KEYPOINTS])  # evaluation sees the keypoints as they are
+    assert torch.equal(evaluation, batch[OBS_KEYPOINTS])  # evaluation sees the keypoints as they are
     with pytest.raises(P3POError, match="keypoint_noise_m"):
         small_config(keypoint_noise_m=-1.0)
 
@@ -151,16 +156,8 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
     ann = {"points": [[0, 0]] * K, "object_ids": [0, 0, 0, 1], "top_face": [[0, 0, 1], [1, 1, 1], [-1, -1, 1], None]}
     policy = P3POPolicy(small_config(object_scale_jitter=0.4, annotation=ann))
     batch = batch_for(policy.config, b=16)
-    seen, features = [], policy.point_features
-
-    def spy(kp, state=None):
-        seen.append(kp)
-        return features(kp, state)
-
-    policy.point_features = spy
-    policy.train()
-    policy.forward(batch)
-    before, after = (x.unflatten(-1, (-1, 3)) for x in (batch[OBS_KEYPOINTS], seen[-1]))
+    training, evaluation = keypoints_read(policy, batch)
+    before, after = (x.unflatten(-1, (-1, 3)) for x in (batch[OBS_KEYPOINTS], training))
     assert torch.equal(after[:, :, 3:], before[:, :, 3:])
     assert torch.allclose(after[:, :, :3].mean(2), before[:, :, :3].mean(2), atol=1e-5)
     mean = before[:, :, :3].mean(2, keepdim=True)
@@ -168,9 +165,7 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
     f = (x * y).sum(1, keepdim=True) / (x * x).sum(1, keepdim=True)  # each sample's factor (least squares)
     assert torch.allclose(y, f * x, atol=1e-5)  # one factor a sample, over its whole history
     assert 0.6 <= f.min() and f.max() <= 1.4 and f.std() > 0.1
-    policy.eval()
-    policy.forward(batch)
-    assert torch.equal(seen[-1], batch[OBS_KEYPOINTS])
+    assert torch.equal(evaluation, batch[OBS_KEYPOINTS])
     with pytest.raises(P3POError, match="top faces"):
         P3POPolicy(small_config(object_scale_jitter=0.4, annotation={"points": [[0, 0]] * K, "object_ids": [0, 0, 1, 1],
                                                                      "top_face": [None] * K}))
