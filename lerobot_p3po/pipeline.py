@@ -141,10 +141,12 @@ class KeypointPipeline:
         self._redetect = (s.redetect_every > 0 and hasattr(self.tracker, "relocate")
                           and hasattr(self.correspondence, "last_scores"))
         self._frame = 0  # frames since reset()
+        from lerobot_p3po.top_face import face_groups
+
         faces = annotation.top_face if s.top_faces and s.depth != "none" else None
         # (tracker group, its point indices, their places on the face) of every group lying on one top face
-        self._faces = [(g, idx, np.asarray([faces[i] for i in idx], np.float64)) for g, idx in enumerate(
-                       self.tracker.groups if faces else []) if len(idx) > 1 and all(faces[i] is not None for i in idx)]
+        self._faces = [(g, idx, np.asarray([faces[i] for i in idx], np.float64))
+                       for g, idx in face_groups(self.tracker.groups, faces)]
         if hasattr(self.tracker, "placed"):  # the tracker does not turn what the faces place (classical.py)
             self.tracker.placed = {g for g, _, _ in self._faces}
         # each face group's face this episode: its first frame's, or a later one that uncovered it

@@ -292,6 +292,13 @@ def measure(depth: np.ndarray, k: np.ndarray, seed_px: np.ndarray, support: TopF
                    above, rounded)
 
 
+def face_groups(groups: list, faces: list | None) -> list[tuple[int, np.ndarray]]:
+    """(group number, its point indices) of each group of 2+ points (imaging.group_points) that all have a
+    place on a measured top face (`faces`: the annotation's top_face, one [s, t, aspect] or None a point)."""
+    return [(g, idx) for g, idx in enumerate(groups if faces else [])
+            if len(idx) > 1 and all(faces[i] is not None for i in idx)]
+
+
 def face_coords(depth: np.ndarray, k: np.ndarray, points: np.ndarray, image_size, object_ids=None,
                 world_from_camera: np.ndarray | None = None) -> list:
     """The annotation side: for each point, its place on its object's top face and the face's aspect,

@@ -153,7 +153,8 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
     """Training only: an object on a measured top face (points 0-2) is spread about its mean by one factor
     per sample, over the whole history; the hand's point (3, no top face) is left as it is."""
     torch.manual_seed(0)
-    ann = {"points": [[0, 0]] * K, "object_ids": [0, 0, 0, 1], "top_face": [[0, 0, 1], [1, 1, 1], [-1, -1, 1], None]}
+    ann = {"points": [[0, 0]] * K, "image_size": [64, 64], "object_ids": [0, 0, 0, 1],
+           "top_face": [[0, 0, 1], [1, 1, 1], [-1, -1, 1], None]}
     policy = P3POPolicy(small_config(object_scale_jitter=0.4, annotation=ann))
     batch = batch_for(policy.config, b=16)
     training, evaluation = keypoints_read(policy, batch)
@@ -167,7 +168,8 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
     assert 0.6 <= f.min() and f.max() <= 1.4 and f.std() > 0.1
     assert torch.equal(evaluation, batch[OBS_KEYPOINTS])
     with pytest.raises(P3POError, match="top faces"):
-        P3POPolicy(small_config(object_scale_jitter=0.4, annotation={"points": [[0, 0]] * K, "object_ids": [0, 0, 1, 1],
+        P3POPolicy(small_config(object_scale_jitter=0.4, annotation={"points": [[0, 0]] * K, "image_size": [64, 64],
+                                                                     "object_ids": [0, 0, 1, 1],
                                                                      "top_face": [None] * K}))
     with pytest.raises(P3POError, match="object_scale_jitter"):
         small_config(object_scale_jitter=1.5)

@@ -139,14 +139,16 @@ class PointPolicyNet(nn.Module):
 
 # ---- training augmentation ------------------------------------------------------------------
 def object_groups(config: P3POConfig) -> list[list[int]]:
-    """The point indices of each annotated object whose points all lie on a measured top face (the
-    things the hand handles; the hand's own points have no top face)."""
+    """The point indices of each annotated object the pipeline places on a measured top face (the things
+    the hand handles; the hand's own points have no top face), grouped as the tracker groups them."""
+    from lerobot_p3po.imaging import group_points
+    from lerobot_p3po.top_face import face_groups
+
     ann = config.annotation or {}
-    ids, faces = ann.get("object_ids"), ann.get("top_face")
-    groups = {}
-    for i, (g, face) in enumerate(zip(ids or [], faces or [], strict=False)):
-        groups.setdefault(g, []).append(i if face is not None else None)
-    out = [idx for idx in groups.values() if len(idx) > 1 and None not in idx]
+    out = []
+    if ann.get("top_face"):
+        groups = group_points(np.asarray(ann["points"], np.float64), tuple(ann["image_size"]), ann.get("object_ids"))
+        out = [idx.tolist() for _, idx in face_groups(groups, ann["top_face"])]
     if not out:
         raise P3POError("--policy.object_scale_jitter needs the dataset's annotation with object ids and top "
                         "faces (an object of 2+ points on a measured top): annotate with depth, or leave it 0")
