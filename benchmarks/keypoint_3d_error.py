@@ -55,3 +55,17 @@ if len(pair) == 2:
     print(f"\nobject_top_corner_pp - object_top_corner_mm direction error (3D, degrees): every frame median "
           f"{np.median(turn):.1f}, p90 {np.percentile(turn, 90):.1f}; first frames median {np.median(t0):.1f}, "
           f"p90 {np.percentile(t0, 90):.1f}, over 15 degrees on {int(np.sum(t0 > 15))} of {len(t0)} episodes")
+
+# Before the grasp and after it: the object at rest (its first point within 3 mm of where it stood on
+# the episode's first frame), where the policy aims the hand, and moved (carried), where the fingers
+# cover its top. The depth (z) error apart: what lifting adds to the tracker's pixels.
+episodes = t["episode_index"].values
+start = {e: gt[np.argmax(episodes == e), 0] for e in np.unique(episodes)}
+rest = np.linalg.norm(gt[:, 0] - np.stack([start[e] for e in episodes]), axis=-1) < 0.003
+print(f"\n| point | depth (z) error, object at rest ({rest.sum()} frames): median / p90 cm "
+      f"| moved ({(~rest).sum()} frames): median / p90 cm |")
+print("|---|---|---|")
+for i, n in enumerate(labels):
+    a, b = err_z[rest, i], err_z[~rest, i]
+    moved = f"{med(b)} / {np.percentile(b, 90):.2f}" if b.size else "-"
+    print(f"| {n} | {med(a)} / {np.percentile(a, 90):.2f} | {moved} |")

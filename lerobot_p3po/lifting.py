@@ -23,6 +23,12 @@ EDGE_DEPTH_M = 0.02
 # behind and it was flagged hidden for good. 2 cm: the xArm figures are unchanged (occlusion accuracy
 # 0.944, 3D error p90 2.05 cm vs 2.08), MetaWorld's pads are followed.
 MAX_DEPTH_STEP_M = 0.02
+# A tracked point reads the depths within this of its last depth, not its window's whole surface: an
+# occluder's slanted side (a finger coming down onto a cube) runs on from the point's surface without
+# a depth gap, and the median of such a merged surface walked the object's top centre 4 cm out onto the
+# fingers while it lay still (xArm place, the 47th session). Moving points read it too: a frame moves
+# none of the xArm sim's surfaces by more than 5 mm in depth.
+TRACKED_BAND_M = 0.01
 
 
 def lift_points(
@@ -37,12 +43,13 @@ def lift_points(
     """Back-projects (K, 2) pixels with a z-depth map (H, W) or (H, W, 1) in metres.
 
     Robust to holes and the far plane: each point reads the valid depths in a (2*window+1)^2 window
-    around its pixel. When the window straddles a depth edge (its depths split into surfaces more
-    than EDGE_DEPTH_M apart), the point's surface is, in this order of preference: the one nearest
-    `prefer_depth` (K,) (a tracked point's last depth: surfaces do not jump), the one most covered
-    by `object_mask` (H, W) bool (the point's object against its background), the one seen at the
-    point's own pixel, the nearest. The point takes its surface's median depth. Returns (K, 3)
-    points and a (K,) bool `valid`; a point with no valid depth nearby gets NaN.
+    around its pixel. A point with a `prefer_depth` (K,) (a tracked point's last depth) takes the
+    median of those within TRACKED_BAND_M of it where there are any. Otherwise, when the window
+    straddles a depth edge (its depths split into surfaces more than EDGE_DEPTH_M apart), the point's
+    surface is, in this order of preference: the one nearest `prefer_depth` (surfaces do not jump),
+    the one most covered by `object_mask` (H, W) bool (the point's object against its background),
+    the one seen at the point's own pixel, the nearest. The point takes its surface's median depth.
+    Returns (K, 3) points and a (K,) bool `valid`; a point with no valid depth nearby gets NaN.
     """
     d = depth[..., 0] if depth.ndim == 3 else depth
     h, w = d.shape
@@ -57,6 +64,11 @@ def lift_points(
         ok = np.isfinite(win) & (win > MIN_VALID_DEPTH_M) & (win < MAX_VALID_DEPTH_M)
         if not ok.any():
             continue
+        if prefer_depth is not None and np.isfinite(prefer_depth[i]):
+            near = ok & (np.abs(win - prefer_depth[i]) <= TRACKED_BAND_M)
+            if near.any():  # a tracked point: the depths near its last one
+                z[i] = float(np.median(win[near]))
+                continue
         # Surfaces: the sorted valid depths split where consecutive values jump by > EDGE_DEPTH_M.
         vals = np.sort(win[ok])
         cuts = vals[1:][np.diff(vals) > EDGE_DEPTH_M]
@@ -79,6 +91,17 @@ def lift_points(
     cam[np.isnan(z)] = np.nan
     out = cam if world_from_camera is None else geometry.camera_to_world(cam, world_from_camera)
     return out.astype(np.float32), ~np.isnan(z)
+
+
+def _pixel_depth(depth: np.ndarray, points_2d: np.ndarray) -> np.ndarray:
+    """The valid depth at each point's own pixel (NaN outside the image, at a hole or the far plane)."""
+    d = depth[..., 0] if depth.ndim == 3 else depth
+    h, w = d.shape
+    uv = np.round(np.asarray(points_2d, np.float64)).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    out = np.full(len(uv), np.nan)
+    out[inside] = d[uv[inside, 1], uv[inside, 0]]
+    return np.where((out > MIN_VALID_DEPTH_M) & (out < MAX_VALID_DEPTH_M), out, np.nan)
 
 
 def _window_max_depth(depth: np.ndarray, points_2d: np.ndarray, window: int = 1, q: float | None = None) -> np.ndarray:
@@ -142,9 +165,10 @@ class PointLifter:
 
         Each point carries its own depth from frame to frame. A reading is accepted when it is within
         MAX_DEPTH_STEP_M of the point's prediction (its last depth moved by its object's depth change
-        this frame); a point is hidden when a surface lies in front of its prediction (its 3x3 window
-        is all nearer). Hidden points and rejected readings (the tracker slid onto the background or
-        an occluder) are lifted at the prediction, not at what the pixel shows.
+        this frame) and its own pixel is not nearer than its last depth by more than that (an
+        occluder's edge over it); a point is hidden when a surface lies in front of its prediction
+        (its 3x3 window is all nearer). Hidden points and rejected readings (the tracker slid onto the
+        background or an occluder) are lifted at the prediction, not at what the pixel shows.
         """
         if intrinsics is None:
             raise P3POError("lifting to 3D needs camera intrinsics: record them in the camera's info, or use "
@@ -169,16 +193,22 @@ class PointLifter:
             # Predict: each object's depth change is the median change of its points whose reading
             # is consistent with their own last depth (robust to a point on an edge or occluded).
             pred = self._z.copy()
+            # A point whose own pixel shows a surface nearer than its last depth by more than anything
+            # moves in a frame has an occluder's edge over it (a finger coming down onto a cube): its
+            # window then reads the occluder's slanted side, whose depths run on without a gap into the
+            # point's own surface, and following that reading would walk the point out to the occluder.
+            own = _pixel_depth(depth, pts)
+            covered = np.isfinite(own) & np.isfinite(self._z) & (own < self._z - MAX_DEPTH_STEP_M)
             for g in self._groups:
                 g = np.asarray(g)
                 step = z[g] - self._z[g]
-                ok = valid[g] & np.isfinite(step) & (np.abs(step) <= MAX_DEPTH_STEP_M)
+                ok = valid[g] & ~covered[g] & np.isfinite(step) & (np.abs(step) <= MAX_DEPTH_STEP_M)
                 if ok.any():
                     pred[g] += float(np.median(step[ok]))
             nearest = _window_max_depth(depth, pts, OCC_WINDOW, OCC_QUANTILE)
             hidden = np.isfinite(pred) & (nearest < pred - self.occlusion_depth_m)
             vis &= ~hidden
-            accept = valid & ~hidden & (np.abs(z - pred) <= MAX_DEPTH_STEP_M)
+            accept = valid & ~hidden & ~covered & (np.abs(z - pred) <= MAX_DEPTH_STEP_M)
             accept |= valid & ~np.isfinite(pred)  # no depth yet (forgotten): the reading as it is
             use = ~accept & np.isfinite(pred)
             self._z = np.where(accept, z, pred)

@@ -48,6 +48,16 @@ def load_policy(checkpoint: str):
     return policy, pre, post
 
 
+def record_keypoints(policy) -> _Recording:
+    """Gives `policy` (one env) a fresh keypoint pipeline that keeps its last frame (`.last`)."""
+    from lerobot_p3po.pipeline import MultiCameraPipeline
+
+    source = policy.keypoint_source()  # the camera keypoint source: one pipeline per env of the batch
+    recording = _Recording(MultiCameraPipeline(source.annotation, source.settings))
+    source.pipelines = [recording]
+    return recording
+
+
 def rollout(policy, pre, post, env, seed: int, max_steps: int = 250, scale: int = 3,
             trace: list | None = None) -> tuple[bool, list[np.ndarray], list[np.ndarray]]:
     """Plays one episode; returns (success, raw frames, frames with the tracked points drawn). With
@@ -55,11 +65,9 @@ def rollout(policy, pre, post, env, seed: int, max_steps: int = 250, scale: int 
     ground-truth visibility) of the drawn camera's points, for tracing where an episode loses them."""
     from lerobot.envs.utils import preprocess_observation
 
-    from lerobot_p3po.pipeline import MultiCameraPipeline
-
     policy.reset()
-    source = policy.keypoint_source()  # the camera keypoint source: one pipeline per env of the batch
-    source.pipelines = [_Recording(MultiCameraPipeline(source.annotation, source.settings))]
+    source = policy.keypoint_source()
+    record_keypoints(policy)
     ann = source.annotation
     camera = ann.camera_names[0]  # the view drawn; its points only
     pick = ann.indices_of(camera)
