@@ -27,7 +27,9 @@ MAX_DEPTH_STEP_M = 0.02
 # occluder's slanted side (a finger coming down onto a cube) runs on from the point's surface without
 # a depth gap, and the median of such a merged surface walked the object's top centre 4 cm out onto the
 # fingers while it lay still (xArm place, the 47th session). Moving points read it too: a frame moves
-# none of the xArm sim's surfaces by more than 5 mm in depth.
+# the xArm sim's surfaces at most ~5 mm in depth (a sloped finger pad lags by ~1-2 mm in median); one
+# that moves more than the band (MetaWorld's pads, ~1 cm a frame; not re-measured) falls back to the
+# surface rule.
 TRACKED_BAND_M = 0.01
 
 
