@@ -95,17 +95,6 @@ def lift_points(
     return out.astype(np.float32), ~np.isnan(z)
 
 
-def _pixel_depth(depth: np.ndarray, points_2d: np.ndarray) -> np.ndarray:
-    """The valid depth at each point's own pixel (NaN outside the image, at a hole or the far plane)."""
-    d = depth[..., 0] if depth.ndim == 3 else depth
-    h, w = d.shape
-    uv = np.round(np.asarray(points_2d, np.float64)).astype(int)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    out = np.full(len(uv), np.nan)
-    out[inside] = d[uv[inside, 1], uv[inside, 0]]
-    return np.where((out > MIN_VALID_DEPTH_M) & (out < MAX_VALID_DEPTH_M), out, np.nan)
-
-
 def _window_max_depth(depth: np.ndarray, points_2d: np.ndarray, window: int = 1, q: float | None = None) -> np.ndarray:
     """Farthest valid depth (or its q-quantile) in a (2w+1)^2 window around each point (inf where
     none: never hidden)."""
@@ -199,8 +188,8 @@ class PointLifter:
             # moves in a frame has an occluder's edge over it (a finger coming down onto a cube): its
             # window then reads the occluder's slanted side, whose depths run on without a gap into the
             # point's own surface, and following that reading would walk the point out to the occluder.
-            own = _pixel_depth(depth, pts)
-            covered = np.isfinite(own) & np.isfinite(self._z) & (own < self._z - MAX_DEPTH_STEP_M)
+            own = _window_max_depth(depth, pts, 0)  # the depth at its own pixel (inf: none)
+            covered = np.isfinite(self._z) & (own < self._z - MAX_DEPTH_STEP_M)
             for g in self._groups:
                 g = np.asarray(g)
                 step = z[g] - self._z[g]
