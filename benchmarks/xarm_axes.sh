@@ -26,8 +26,10 @@ METHODS=${METHODS:-p3po_arm oracle}
 # place, and its turn where the action has one); p3po_state the whole state (FULL_STATE, with the gripper).
 # p3po_noise: the defaults + a 5 mm training offset per keypoint (a new object's other point layout).
 # p3po_spread: the defaults + each handled object's points spread about their mean in training (x0.5-1.5).
+# p3po_shift: the defaults + the whole scene (points and the hand's x, y) moved in training (+-3 cm).
 declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false"
-  [p3po_noise]="--policy.keypoint_noise_m=0.005" [p3po_spread]="--policy.object_scale_jitter=0.5")
+  [p3po_noise]="--policy.keypoint_noise_m=0.005" [p3po_spread]="--policy.object_scale_jitter=0.5"
+  [p3po_shift]="--policy.scene_shift_m=0.03")
 declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
 # TRAIN_SEED: P3-PO's and the oracle's lerobot-train --seed (1000, LeRobot's default), ACT_SEED the image

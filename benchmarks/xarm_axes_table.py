@@ -21,7 +21,8 @@ from metaworld_table import measured, merge_record, plot_success, wilson  # noqa
 
 METHODS = {"p3po": "P3-PO 3D, points only", "p3po_arm": "P3-PO 3D, defaults (+ state, no gripper)",
            "p3po_state": "P3-PO 3D + whole state", "p3po_noise": "P3-PO 3D, defaults + 5 mm keypoint noise",
-           "p3po_spread": "P3-PO 3D, defaults + object spread x0.5-1.5", "oracle": "ground-truth oracle",
+           "p3po_spread": "P3-PO 3D, defaults + object spread x0.5-1.5",
+           "p3po_shift": "P3-PO 3D, defaults + scene shift +-3 cm", "oracle": "ground-truth oracle",
            "act": "ACT (images)"}
 
 

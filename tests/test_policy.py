@@ -17,7 +17,13 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors
 from lerobot.utils.constants import OBS_STATE
 from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
-from lerobot_p3po.policies.p3po.modeling_p3po import Linear, P3POPolicy, TemporalEnsembler
+from lerobot_p3po.policies.p3po.modeling_p3po import (
+    Linear,
+    P3POPolicy,
+    TemporalEnsembler,
+    fit_state_view,
+    shift_scene,
+)
 from lerobot_p3po.policies.p3po.processor_p3po import make_p3po_pre_post_processors
 
 import lerobot_policy_p3po  # noqa: F401  (registers p3po and xarm, as LeRobot's plugin discovery does)
@@ -173,6 +179,46 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
                                                                      "top_face": [None] * K}))
     with pytest.raises(P3POError, match="object_scale_jitter"):
         small_config(object_scale_jitter=1.5)
+
+
+def test_scene_shift_moves_every_point_as_the_camera_sees_the_hand_move(tmp_path):
+    """Training only: the hand's points follow the state through a camera rotation; the fit finds that
+    view, and the shift moves every point by the view of one offset per sample and the state's x, y by it."""
+    rng = np.random.default_rng(0)
+    c, s = math.cos(0.6), math.sin(0.6)
+    rotation = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]])
+    position = rng.uniform(-0.1, 0.1, (500, 3))
+    hand = position @ rotation.T + [0.1, 0.0, 0.8]  # the hand's two points straddle its place
+    kp = np.concatenate([rng.normal(0.5, 0.1, (500, 6)), hand - [0.02, 0, 0], hand + [0.02, 0, 0]], axis=1)
+    groups = [np.array([0, 1]), np.array([2, 3])]
+    view = fit_state_view(kp, position, groups)
+    np.testing.assert_allclose(view, rotation.T[:2], atol=1e-9)  # rows: the camera's view of the state's x, y
+    with pytest.raises(P3POError, match="follows the state"):
+        fit_state_view(kp, position, [np.array([0, 1])])  # the hand not annotated
+
+    torch.manual_seed(0)
+    batch = batch_for(small_config(), b=64)
+    shifted, state = shift_scene(batch[OBS_KEYPOINTS], batch["observation.state"],
+                                 torch.as_tensor(view, dtype=torch.float32), [0, 1], 0.03)
+    d = state - batch["observation.state"]
+    assert torch.equal(d[..., 2:], torch.zeros_like(d[..., 2:]))  # the height and the gripper stay
+    assert torch.allclose(d, d[:, :1].expand_as(d), atol=1e-6)  # one offset a sample, over its history
+    assert d.abs().max() <= 0.03 + 1e-6 and d[:, 0, :2].std() > 0.01
+    moved = (shifted - batch[OBS_KEYPOINTS]).unflatten(-1, (-1, 3))  # (B, T, K, 3)
+    expect = (d[..., :2] @ torch.as_tensor(view, dtype=torch.float32))[:, :, None].expand_as(moved)
+    assert torch.allclose(moved, expect, atol=1e-6)  # every point by the same camera-frame offset
+
+    # Through the policy: the fit runs on the training frames, and refuses data where nothing follows the state.
+    ann = landmark_annotation()
+    ds = make_keypoint_dataset(tmp_path / "kp", ann)  # random state: no point follows it
+    with pytest.raises(P3POError, match="follows the state"):
+        make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, scene_shift_m=0.03),
+                    ds_meta=ds.meta)
+    with pytest.raises(P3POError, match=r"\.x and <name>\.y"):
+        make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, scene_shift_m=0.03,
+                               use_state=False), ds_meta=ds.meta)
+    with pytest.raises(P3POError, match="scene_shift_m"):
+        small_config(scene_shift_m=-0.01)
 
 
 def test_2d_points_are_read_as_two_values():

@@ -17,6 +17,7 @@ turns each camera frame into points.
 from __future__ import annotations
 
 import itertools
+import logging
 from collections import deque
 
 import numpy as np
@@ -29,6 +30,7 @@ from torch import Tensor, nn
 
 from lerobot_p3po.errors import P3POError
 
+logger = logging.getLogger(__name__)
 EPS = 1e-8  # as LeRobot's MEAN_STD normaliser: (x - mean) / (std + EPS)
 MIN_KEYPOINT_STD = 1e-3  # a keypoint coordinate that barely moves in the data is not blown up by online noise
 
@@ -167,6 +169,49 @@ def scale_objects(kp: Tensor, groups: list[list[int]], jitter: float) -> Tensor:
     return pts.flatten(-2)
 
 
+def position_index(config: P3POConfig, axes: str = "xy") -> list[int]:
+    """Where the hand's x and y (state entries named `*.x`, `*.y`, e.g. eef.x; `axes="xyz"`: and its z where
+    named) sit in observation.state."""
+    names = config.state_names or []
+    idx = [config.state_index[names.index(n)] for axis in axes for n in names if n.lower().endswith("." + axis)]
+    if not config.use_state or config.coords != 3 or len(idx) < 2:
+        raise P3POError("--policy.scene_shift_m moves the hand's x and y in the state with the 3D points: it needs "
+                        "3D keypoints and state entries named <name>.x and <name>.y among --policy.state_names")
+    return idx
+
+
+def fit_state_view(keypoints: np.ndarray, position: np.ndarray, groups: list[np.ndarray]) -> np.ndarray:
+    """How the camera sees a move of the state's (x, y): (2, 3), from the annotated object that follows the
+    state best (least squares of its points' mean on the state's position; the hand's points, whose
+    midpoint moves with the hand whatever the fingers do). keypoints (N, K*3), position (N, 2 or 3): x, y
+    (and z, fitted too so that a height that goes with x or y does not leak into them)."""
+    pts = keypoints.reshape(len(keypoints), -1, 3)
+    design = np.concatenate([position, np.ones((len(position), 1))], axis=1)
+    best, view = -np.inf, None
+    for idx in groups:
+        mean = pts[:, idx].mean(1)
+        coef, *_ = np.linalg.lstsq(design, mean, rcond=None)
+        spread = ((mean - mean.mean(0)) ** 2).sum()
+        r2 = 1 - ((design @ coef - mean) ** 2).sum() / max(spread, 1e-12)
+        if r2 > best:
+            best, view = r2, coef[:2]
+    if best < 0.9:
+        raise P3POError(f"no annotated object follows the state's x and y (best R^2 {best:.2f}): "
+                        "--policy.scene_shift_m needs the hand annotated (e.g. its fingertips), or leave it 0")
+    return view
+
+
+def shift_scene(kp: Tensor, state: Tensor, view: Tensor, index: list[int], shift_m: float) -> tuple[Tensor, Tensor]:
+    """(B, T, K*3) keypoints and (B, T, S) state with the whole scene moved by one horizontal offset per
+    sample, uniform in [-shift_m, shift_m] on the state's x and y, the same over the history: every point
+    by the offset as the camera sees it (`view`, fit_state_view), the hand's x and y by the offset."""
+    d = shift_m * (2 * torch.rand(len(kp), 1, 2, device=kp.device, dtype=kp.dtype) - 1)  # (B, 1, 2)
+    kp = (kp.unflatten(-1, (-1, 3)) + (d @ view.to(kp))[:, :, None]).flatten(-2)
+    state = state.clone()
+    state[..., index] += d
+    return kp, state
+
+
 # ---- deployment -------------------------------------------------------------------------------
 class TemporalEnsembler:
     """Averages, for each executed step, every chunk that predicted it: the i-th oldest gets weight
@@ -243,8 +288,24 @@ class P3POPolicy(PreTrainedPolicy):
             keys = [OBS_KEYPOINTS, ACTION, *([OBS_STATE] if config.use_state else [])]
             self.frames = TrainingFrames.from_meta(dataset_meta, keys)
             read_only(dataset_meta, set(keys))
+        self._scene_view = None  # training with scene_shift_m: how the camera sees a move of the state
+        if config.scene_shift_m > 0 and self.frames is not None:
+            self._scene_view = self.scene_view()
         self._source = None  # deployment: the keypoint source, made on first use
         self.reset()
+
+    def scene_view(self) -> Tensor:
+        """fit_state_view on every training frame (logged: what the shift moves the points by)."""
+        from lerobot_p3po.imaging import group_points
+
+        index, ann = position_index(self.config, "xyz"), self.config.annotation or {}
+        kp = self.frames.columns[OBS_KEYPOINTS].numpy().astype(np.float64)
+        points = np.asarray(ann.get("points") or np.zeros((kp.shape[1] // 3, 2)), np.float64)
+        groups = group_points(points, tuple(ann.get("image_size") or (1, 1)), ann.get("object_ids"))
+        position = self.frames.columns[OBS_STATE].numpy()[:, index]
+        view = fit_state_view(kp, position.astype(np.float64), groups)
+        logger.info(f"scene shift: the state's x and y move the points by {np.round(view, 3).tolist()} (camera frame)")
+        return torch.as_tensor(view, dtype=torch.float32)
 
     def get_optim_params(self) -> dict:
         return self.parameters()
@@ -307,7 +368,11 @@ class P3POPolicy(PreTrainedPolicy):
             kp = kp + offset
         if self.training and self._objects:
             kp = scale_objects(kp, self._objects, self.config.object_scale_jitter)
-        x = self.point_features(kp, batch.get(OBS_STATE))  # (B, T, D)
+        state = batch.get(OBS_STATE)
+        if self.training and self._scene_view is not None:
+            kp, state = shift_scene(kp, state, self._scene_view, position_index(self.config),
+                                    self.config.scene_shift_m)
+        x = self.point_features(kp, state)  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
         c, s = self.config.chunk_size, self.config.stride
         actions = (batch[ACTION] - self.action_mean) / (self.action_std + EPS)
