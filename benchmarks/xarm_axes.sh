@@ -20,16 +20,16 @@ P3PO_STEPS=${P3PO_STEPS:-5000}
 # The lift's ACT plateaued after ~10k steps (ninth session: 8/10 at 10k, 7/10 at 15k and 20k).
 ACT_STEPS=${ACT_STEPS:-12000}
 ACT_SAVE=${ACT_SAVE:-4000}
-METHODS=${METHODS:-p3po_arm oracle}
+METHODS=${METHODS:-p3po_shift oracle}
 # P3-PO's rows and their lerobot-train flags (the same keypoints): p3po is the paper's points only,
-# p3po_arm the policy's defaults (the points and the robot state without the gripper's opening: the hand's
-# place, and its turn where the action has one); p3po_state the whole state (FULL_STATE, with the gripper).
-# p3po_noise: the defaults + a 5 mm training offset per keypoint (a new object's other point layout).
-# p3po_spread: the defaults + each handled object's points spread about their mean in training (x0.5-1.5).
-# p3po_shift: the defaults + the whole scene (points and the hand's x, y) moved in training (+-3 cm).
-declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="" [oracle]="--policy.use_state=false"
-  [p3po_noise]="--policy.keypoint_noise_m=0.005" [p3po_spread]="--policy.object_scale_jitter=0.5"
-  [p3po_shift]="--policy.scene_shift_m=0.03")
+# p3po_shift the policy's defaults since the 48th session (the points and the robot state without the
+# gripper's opening, the whole scene shifted +-3 cm in training), p3po_arm the defaults before it (no shift);
+# p3po_state the whole state (FULL_STATE, with the gripper).
+# p3po_noise: the defaults to the 47th + a 5 mm training offset per keypoint (a new object's other point layout).
+# p3po_spread: the same + each handled object's points spread about their mean in training (x0.5-1.5).
+declare -A VARIANT=([p3po]="--policy.use_state=false" [p3po_arm]="--policy.scene_shift_m=0" [oracle]="--policy.use_state=false"
+  [p3po_noise]="--policy.keypoint_noise_m=0.005 --policy.scene_shift_m=0"
+  [p3po_spread]="--policy.object_scale_jitter=0.5 --policy.scene_shift_m=0" [p3po_shift]="--policy.scene_shift_m=0.03")
 declare -A FULL_STATE=([lift]="[eef.x,eef.y,eef.z,gripper,wrist_yaw]" [place]="[eef.x,eef.y,eef.z,gripper]")
 TASKS=${TASKS:-lift place}
 # TRAIN_SEED: P3-PO's and the oracle's lerobot-train --seed (1000, LeRobot's default), ACT_SEED the image
@@ -102,7 +102,7 @@ for task in $TASKS; do
       if [ "$m" = oracle ]; then data=(--policy.keypoints_source=landmarks --dataset.repo_id="local/axes_${task}_oracle"
         --dataset.root="$d/oracle_data"); else data=(--dataset.repo_id="local/axes_${task}_kp" --dataset.root="$d/kp"); fi
       read -r -a variant <<< "${VARIANT[$m]:-}"
-      [ "$m" != p3po_state ] || variant=(--policy.state_names="${FULL_STATE[$task]}")
+      [ "$m" != p3po_state ] || variant=(--policy.state_names="${FULL_STATE[$task]}" --policy.scene_shift_m=0)
       data+=("${variant[@]}")
       echo "[axes] $task: training $m ($P3PO_STEPS steps)"
       $BIN/lerobot-train --policy.type=p3po --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false \

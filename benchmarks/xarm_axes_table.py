@@ -19,10 +19,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from metaworld_table import measured, merge_record, plot_success, wilson  # noqa: E402
 
-METHODS = {"p3po": "P3-PO 3D, points only", "p3po_arm": "P3-PO 3D, defaults (+ state, no gripper)",
-           "p3po_state": "P3-PO 3D + whole state", "p3po_noise": "P3-PO 3D, defaults + 5 mm keypoint noise",
-           "p3po_spread": "P3-PO 3D, defaults + object spread x0.5-1.5",
-           "p3po_shift": "P3-PO 3D, defaults + scene shift +-3 cm", "oracle": "ground-truth oracle",
+METHODS = {"p3po": "P3-PO 3D, points only",
+           "p3po_shift": "P3-PO 3D, defaults (+ state, no gripper, scene shift +-3 cm)",
+           "p3po_arm": "P3-PO 3D, + state, no gripper (defaults to the 47th)",
+           "p3po_state": "P3-PO 3D + whole state", "p3po_noise": "P3-PO 3D, defaults to the 47th + 5 mm keypoint noise",
+           "p3po_spread": "P3-PO 3D, defaults to the 47th + object spread x0.5-1.5", "oracle": "ground-truth oracle",
            "act": "ACT (images)"}
 
 

@@ -208,15 +208,16 @@ def test_scene_shift_moves_every_point_as_the_camera_sees_the_hand_move(tmp_path
     expect = (d[..., :2] @ torch.as_tensor(view, dtype=torch.float32))[:, :, None].expand_as(moved)
     assert torch.allclose(moved, expect, atol=1e-6)  # every point by the same camera-frame offset
 
-    # Through the policy: the fit runs on the training frames, and refuses data where nothing follows the state.
+    # Through the policy: the fit runs on the training frames, and refuses data where nothing follows the
+    # state when the shift is asked for; the default (None) then trains without it, and says so in its config.
     ann = landmark_annotation()
     ds = make_keypoint_dataset(tmp_path / "kp", ann)  # random state: no point follows it
+    small = {"device": "cpu", "dim_model": 32, "n_heads": 2, "n_layers": 1}
     with pytest.raises(P3POError, match="follows the state"):
-        make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, scene_shift_m=0.03),
-                    ds_meta=ds.meta)
+        make_policy(P3POConfig(**small, scene_shift_m=0.03), ds_meta=ds.meta)
     with pytest.raises(P3POError, match=r"\.x and <name>\.y"):
-        make_policy(P3POConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, scene_shift_m=0.03,
-                               use_state=False), ds_meta=ds.meta)
+        make_policy(P3POConfig(**small, scene_shift_m=0.03, use_state=False), ds_meta=ds.meta)
+    assert make_policy(P3POConfig(**small), ds_meta=ds.meta).config.scene_shift_m == 0.0
     with pytest.raises(P3POError, match="scene_shift_m"):
         small_config(scene_shift_m=-0.01)
 

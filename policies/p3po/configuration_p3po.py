@@ -25,6 +25,7 @@ from lerobot_p3po.keypoint_source import SOURCES as KEYPOINT_SOURCES
 
 logger = logging.getLogger(__name__)
 REPRESENTATIONS = ("points", "graph")
+DEFAULT_SCENE_SHIFT_M = 0.03  # scene_shift_m=None where it applies: half the xArm's spawn square
 
 
 @PreTrainedConfig.register_subclass("p3po")
@@ -71,12 +72,15 @@ class P3POConfig(PreTrainedConfig):
     sample and object, the same over its history; 0: off. Tried for the xArm place task's new object (the
     hand lands 2 cm off a cylinder): 0.5 gave 22/30 against 21/30 without, the aim still 2 cm off, so
     off by default (RESULTS.md, forty-sixth session). Needs the dataset's annotation with top faces."""
-    scene_shift_m: float = 0.0
+    scene_shift_m: float | None = None
     """Training only: the whole scene moved by one horizontal offset per sample, uniform in [-s, s] (m) on the
     state's x and y, the same over its history: every point by the offset as the camera sees it (fitted on the
     training frames: the annotated object that follows the state, the hand), the hand's x and y in the state
     by the offset; the actions (displacements) stay. It asks the policy for the object's place relative to
-    the hand, not where it lay in the demonstrations. 0: off. Needs 3D points and state entries *.x, *.y."""
+    the hand, not where it lay in the demonstrations: the xArm place task's new object 22 -> 26 and 23 of 30
+    (2 training seeds; RESULTS.md, forty-eighth session). None: DEFAULT_SCENE_SHIFT_M where the state names
+    the hand's x and y (`*.x`, `*.y`) and an annotated object follows them, else 0 (set when training
+    starts and saved); 0: off. A value > 0 needs 3D points and those state entries."""
     point_dim: int | None = None
     """Values per keypoint the encoder reads: 3 (x, y, z), or 2 (u, v: a --depth=none dataset, whose z is
     always 0); None: from the dataset's pipeline settings when training starts (older checkpoints: 3)."""
@@ -130,7 +134,7 @@ class P3POConfig(PreTrainedConfig):
             raise P3POError(f"--policy.keypoint_noise_m={self.keypoint_noise_m} must be >= 0 (metres; 0: off)")
         if not 0 <= self.object_scale_jitter < 1:
             raise P3POError(f"--policy.object_scale_jitter={self.object_scale_jitter} must be in [0, 1) (0: off)")
-        if self.scene_shift_m < 0:
+        if self.scene_shift_m is not None and self.scene_shift_m < 0:
             raise P3POError(f"--policy.scene_shift_m={self.scene_shift_m} must be >= 0 (metres; 0: off)")
         if self.keypoint_noise_px < 0:
             raise P3POError(f"--policy.keypoint_noise_px={self.keypoint_noise_px} must be >= 0 (pixels; 0: off)")

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
-from lerobot_p3po.policies.p3po.configuration_p3po import OBS_KEYPOINTS, P3POConfig
+from lerobot_p3po.policies.p3po.configuration_p3po import DEFAULT_SCENE_SHIFT_M, OBS_KEYPOINTS, P3POConfig
 from torch import Tensor, nn
 
 from lerobot_p3po.errors import P3POError
@@ -289,21 +289,33 @@ class P3POPolicy(PreTrainedPolicy):
             self.frames = TrainingFrames.from_meta(dataset_meta, keys)
             read_only(dataset_meta, set(keys))
         self._scene_view = None  # training with scene_shift_m: how the camera sees a move of the state
-        if config.scene_shift_m > 0 and self.frames is not None:
-            self._scene_view = self.scene_view()
+        if self.frames is not None and config.scene_shift_m != 0:
+            self._scene_view = self.scene_view(required=config.scene_shift_m is not None)
+            if config.scene_shift_m is None:  # the default: on where it applies, saved in the checkpoint
+                config.scene_shift_m = DEFAULT_SCENE_SHIFT_M if self._scene_view is not None else 0.0
+                logger.info(f"p3po shifts the scene in training by +-{config.scene_shift_m} m "
+                            "(--policy.scene_shift_m= to choose)")
         self._source = None  # deployment: the keypoint source, made on first use
         self.reset()
 
-    def scene_view(self) -> Tensor:
-        """fit_state_view on every training frame (logged: what the shift moves the points by)."""
+    def scene_view(self, required: bool = True) -> Tensor | None:
+        """fit_state_view on every training frame (logged: what the shift moves the points by); None where
+        it does not apply and was not asked for (`required`: the user's --policy.scene_shift_m)."""
         from lerobot_p3po.imaging import group_points
 
-        index, ann = position_index(self.config, "xyz"), self.config.annotation or {}
+        ann = self.config.annotation or {}
         kp = self.frames.columns[OBS_KEYPOINTS].numpy().astype(np.float64)
         points = np.asarray(ann.get("points") or np.zeros((kp.shape[1] // 3, 2)), np.float64)
         groups = group_points(points, tuple(ann.get("image_size") or (1, 1)), ann.get("object_ids"))
-        position = self.frames.columns[OBS_STATE].numpy()[:, index]
-        view = fit_state_view(kp, position.astype(np.float64), groups)
+        try:
+            index = position_index(self.config, "xyz")  # first: without the state there is no column
+            position = self.frames.columns[OBS_STATE].numpy()[:, index]
+            view = fit_state_view(kp, position.astype(np.float64), groups)
+        except P3POError as e:
+            if required:
+                raise
+            logger.info(f"p3po does not shift the scene in training: {e}")
+            return None
         logger.info(f"scene shift: the state's x and y move the points by {np.round(view, 3).tolist()} (camera frame)")
         return torch.as_tensor(view, dtype=torch.float32)
 
