@@ -173,8 +173,10 @@ def position_index(config: P3POConfig, axes: str = "xy") -> list[int]:
     """Where the hand's x and y (state entries named `*.x`, `*.y`, e.g. eef.x; `axes="xyz"`: and its z where
     named) sit in observation.state."""
     names = config.state_names or []
-    idx = [config.state_index[names.index(n)] for axis in axes for n in names if n.lower().endswith("." + axis)]
-    if not config.use_state or config.coords != 3 or len(idx) < 2:
+    found = {axis: [config.state_index[i] for i, n in enumerate(names) if n.lower().endswith("." + axis)]
+             for axis in axes}
+    idx = [i for axis in axes for i in found[axis][:1]]
+    if not config.use_state or config.coords != 3 or not (found["x"] and found["y"]):
         raise P3POError("--policy.scene_shift_m moves the hand's x and y in the state with the 3D points: it needs "
                         "3D keypoints and state entries named <name>.x and <name>.y among --policy.state_names")
     return idx
