@@ -140,17 +140,26 @@ class PointPolicyNet(nn.Module):
 
 
 # ---- training augmentation ------------------------------------------------------------------
+def annotated_objects(config: P3POConfig) -> list[np.ndarray]:
+    """The point indices of each annotated object, grouped as the tracker groups them; one group of every
+    point where the dataset carried no annotation."""
+    from lerobot_p3po.imaging import group_points
+
+    ann = config.annotation or {}
+    if not ann.get("points"):
+        return [np.arange(config.num_points)]
+    return group_points(np.asarray(ann["points"], np.float64), tuple(ann["image_size"]), ann.get("object_ids"))
+
+
 def object_groups(config: P3POConfig) -> list[list[int]]:
     """The point indices of each annotated object the pipeline places on a measured top face (the things
     the hand handles; the hand's own points have no top face), grouped as the tracker groups them."""
-    from lerobot_p3po.imaging import group_points
     from lerobot_p3po.top_face import face_groups
 
     ann = config.annotation or {}
     out = []
     if ann.get("top_face"):
-        groups = group_points(np.asarray(ann["points"], np.float64), tuple(ann["image_size"]), ann.get("object_ids"))
-        out = [idx.tolist() for _, idx in face_groups(groups, ann["top_face"])]
+        out = [idx.tolist() for _, idx in face_groups(annotated_objects(config), ann["top_face"])]
     if not out:
         raise P3POError("--policy.object_scale_jitter needs the dataset's annotation with object ids and top "
                         "faces (an object of 2+ points on a measured top): annotate with depth, or leave it 0")
@@ -293,6 +302,8 @@ class P3POPolicy(PreTrainedPolicy):
         self._scene_view = None  # training with scene_shift_m: how the camera sees a move of the state
         if self.frames is not None and config.scene_shift_m != 0:
             self._scene_view = self.scene_view(required=config.scene_shift_m is not None)
+            if self._scene_view is not None:
+                self._shift_index = position_index(config)  # the state's x and y, moved by the shift
             if config.scene_shift_m is None:  # the default: on where it applies, saved in the checkpoint
                 config.scene_shift_m = DEFAULT_SCENE_SHIFT_M if self._scene_view is not None else 0.0
                 logger.info(f"p3po shifts the scene in training by +-{config.scene_shift_m} m "
@@ -303,16 +314,11 @@ class P3POPolicy(PreTrainedPolicy):
     def scene_view(self, required: bool = True) -> Tensor | None:
         """fit_state_view on every training frame (logged: what the shift moves the points by); None where
         it does not apply and was not asked for (`required`: the user's --policy.scene_shift_m)."""
-        from lerobot_p3po.imaging import group_points
-
-        ann = self.config.annotation or {}
         kp = self.frames.columns[OBS_KEYPOINTS].numpy().astype(np.float64)
-        points = np.asarray(ann.get("points") or np.zeros((kp.shape[1] // 3, 2)), np.float64)
-        groups = group_points(points, tuple(ann.get("image_size") or (1, 1)), ann.get("object_ids"))
         try:
             index = position_index(self.config, "xyz")  # first: without the state there is no column
             position = self.frames.columns[OBS_STATE].numpy()[:, index]
-            view = fit_state_view(kp, position.astype(np.float64), groups)
+            view = fit_state_view(kp, position.astype(np.float64), annotated_objects(self.config))
         except P3POError as e:
             if required:
                 raise
@@ -384,8 +390,7 @@ class P3POPolicy(PreTrainedPolicy):
             kp = scale_objects(kp, self._objects, self.config.object_scale_jitter)
         state = batch.get(OBS_STATE)
         if self.training and self._scene_view is not None:
-            kp, state = shift_scene(kp, state, self._scene_view, position_index(self.config),
-                                    self.config.scene_shift_m)
+            kp, state = shift_scene(kp, state, self._scene_view, self._shift_index, self.config.scene_shift_m)
         x = self.point_features(kp, state)  # (B, T, D)
         pred = self.model(x)  # (B, T, C, A)
         c, s = self.config.chunk_size, self.config.stride
