@@ -20,7 +20,7 @@ amp() {
 }
 flags() {
   case $1 in
-    act|act_rgbd|act_2cam) echo --policy.type=act --policy.pretrained_backbone_weights=null --policy.dim_model=128 \
+    act|act_rgbd|act_2cam|act_128) echo --policy.type=act --policy.pretrained_backbone_weights=null --policy.dim_model=128 \
       --policy.n_heads=8 --policy.dim_feedforward=512 --policy.n_encoder_layers=2 --policy.n_decoder_layers=1 \
       --policy.use_vae=false --policy.chunk_size=${ACT_CHUNK:-20} --policy.n_action_steps=1 --policy.temporal_ensemble_coeff=0.01 \
       --policy.optimizer_lr=1e-4 --policy.optimizer_lr_backbone=1e-4 --batch_size=8 \

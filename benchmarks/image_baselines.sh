@@ -9,7 +9,7 @@
 # Every SAVE steps a checkpoint is kept; `curve` evaluates each on CURVE_EPISODES seeds from 1000 (the
 # learning curve), `final` the last one on every lift condition of benchmarks/success_table.py (30
 # episodes each, seeds from 1000, as P3-PO's table), cached in $OUT/success/cells.
-#   METHODS="act diffusion act_rgbd act_2cam"   STEPS=(per method)  SAVE=(per method)  STAGES=record,train,curve,final
+#   METHODS="act diffusion act_rgbd act_2cam act_128"   STEPS=(per method)  SAVE=(per method)  STAGES=record,train,curve,final
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -21,8 +21,8 @@ METHODS=${METHODS:-act}
 # Diffusion 0.85 s a step (batch 32, bf16 autocast; 1.1 s in fp32). act_rgbd runs ~1 step/s (two cameras
 # through the backbone: 24000 steps are ~7 h here; the 32nd session evaluated 5000, STEPS=15000), act_2cam
 # 1.3-1.9 steps/s on the AVX2 AMD (the 38th session trained 9000 steps in ~2 h 10 min).
-steps() { case $1 in act|act_rgbd|act_2cam) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
-save() { case $1 in act|act_rgbd|act_2cam) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
+steps() { case $1 in act|act_rgbd|act_2cam|act_128) echo "${STEPS:-24000}" ;; *) echo "${STEPS:-8000}" ;; esac; }
+save() { case $1 in act|act_rgbd|act_2cam|act_128) echo "${SAVE:-5000}" ;; *) echo "${SAVE:-2000}" ;; esac; }
 CURVE_EPISODES=${CURVE_EPISODES:-10}
 STAGES=${STAGES:-record,train,curve,final}
 SEED=${TRAIN_SEED:-1000}  # the training seed (lerobot-train --seed); 1000 is LeRobot's default
@@ -30,12 +30,15 @@ export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$OUT" "$DATA"
 has() { [[ ",$STAGES," == *",$1,"* ]]; }
 ENV96=(--env.type=xarm --env.observation_height=96 --env.observation_width=96 --env.render_depth=false)
+ENV128=(--env.type=xarm --env.observation_height=128 --env.observation_width=128 --env.render_depth=false)
 
 if has record; then
-  [ -d "$DATA/xarm_lift_96" ] || $BIN/lerobot-p3po record "${ENV96[@]}" --dataset.repo_id=local/xarm_lift_96 \
-    --dataset.root="$DATA/xarm_lift_96" --num_episodes=30 --seed=0 > "$DATA/record.log" 2>&1
-  # ACT and Diffusion take every numeric observation.* column as state: keep RGB, state and action only.
-  [ -d "$DATA/xarm_lift_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_96" "$DATA/xarm_lift_96_rgb"
+  if [[ " $METHODS " == *" act "* || " $METHODS " == *" diffusion "* ]]; then
+    [ -d "$DATA/xarm_lift_96" ] || $BIN/lerobot-p3po record "${ENV96[@]}" --dataset.repo_id=local/xarm_lift_96 \
+      --dataset.root="$DATA/xarm_lift_96" --num_episodes=30 --seed=0 > "$DATA/record.log" 2>&1
+    # ACT and Diffusion take every numeric observation.* column as state: keep RGB, state and action only.
+    [ -d "$DATA/xarm_lift_96_rgb" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_96" "$DATA/xarm_lift_96_rgb"
+  fi
   if [[ " $METHODS " == *" act_rgbd "* ]]; then  # the same seeds with depth, the depth as a second camera
     [ -d "$DATA/xarm_lift_96_depth" ] || $BIN/lerobot-p3po record "${ENV96[@]}" --env.render_depth=true \
       --dataset.repo_id=local/xarm_lift_96_depth --dataset.root="$DATA/xarm_lift_96_depth" --num_episodes=30 --seed=0 \
@@ -50,17 +53,29 @@ if has record; then
     [ -d "$DATA/xarm_lift_96_2cam_rgb" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_96_2cam" \
       "$DATA/xarm_lift_96_2cam_rgb"
   fi
+  if [[ " $METHODS " == *" act_128 "* ]]; then  # the same seeds at 128 px: the cube ~1.3x as many pixels across
+    [ -d "$DATA/xarm_lift_128" ] || $BIN/lerobot-p3po record "${ENV128[@]}" --dataset.repo_id=local/xarm_lift_128 \
+      --dataset.root="$DATA/xarm_lift_128" --num_episodes=30 --seed=0 > "$DATA/record_128.log" 2>&1
+    [ -d "$DATA/xarm_lift_128_rgb" ] || $PY benchmarks/make_image_dataset.py "$DATA/xarm_lift_128" "$DATA/xarm_lift_128_rgb"
+  fi
 fi
 # What each method trains on and is evaluated in. act_rgbd: the paper's RGB-D image baseline, LeRobot's
 # ACT given the depth as a second camera (observation.images.depth, 3 grey channels; its backbone is
 # shared across cameras, as LeRobot's ACT does). act_2cam: ACT with a second RGB camera at the table's far
 # end (observation.images.side), which sees along the front camera's depth axis, where every RGB ACT's
-# grasp misses (RESULTS.md).
-data_of() { case $1 in act_rgbd) echo xarm_lift_96_rgbd ;; act_2cam) echo xarm_lift_96_2cam_rgb ;; *) echo xarm_lift_96_rgb ;; esac; }
+# grasp misses (RESULTS.md). act_128: the same ACT on the same camera at 128 px, not 96 (every 96 px
+# ACT's grasp misses by about a pixel there).
+data_of() {
+  case $1 in
+    act_rgbd) echo xarm_lift_96_rgbd ;; act_2cam) echo xarm_lift_96_2cam_rgb ;; act_128) echo xarm_lift_128_rgb ;;
+    *) echo xarm_lift_96_rgb ;;
+  esac
+}
 env_of() {
   case $1 in
     act_rgbd) echo "${ENV96[*]} --env.depth_image=true" ;;
     act_2cam) echo "${ENV96[*]} --env.cameras=[front,side]" ;;
+    act_128) echo "${ENV128[*]}" ;;
     *) echo "${ENV96[*]}" ;;
   esac
 }

@@ -4,6 +4,8 @@
         --methods p3po,act [--out benchmarks/out/seeds]
     .venv/bin/python benchmarks/seeds_table.py --rows axes --record benchmarks/records/seeds_axes_scales.json \
         --figure benchmarks/figures/seeds_axes_scales.png --cells ... --out ...   # the three-size axes lift
+    .venv/bin/python benchmarks/seeds_table.py --rows place --record benchmarks/records/seeds_place.json \
+        --figure benchmarks/figures/seeds_place.png --title "xArm place" --cells ... --out ...   # the place task
 
 Reads the cells of benchmarks/success_table.py named `<method>_s<seed>__<condition>` (one
 lerobot-eval per trained seed and condition) and writes seeds.md (a row per condition, a column per
@@ -39,12 +41,15 @@ from success_table import ROWS as LIFT_ROWS
 AXES_ROWS = {"in_domain": "in-domain", "cylinder": "new shape: cylinder", "prism": "new shape: prism",
              "capsule": "new shape: capsule", "yaw_90": "yaw +-90 (trained +-45)",
              "cylinder_yellow_2_distractors": "yellow cylinder + 2 distractors"}
-TABLES = {"lift": LIFT_ROWS, "axes": AXES_ROWS}
+PLACE_ROWS = {"in_domain": "in-domain", "cylinder": "new object: cylinder",
+              "target_blue_large": "new target: blue, radius 8 cm", "distractors_2": "2 distractors"}
+TABLES = {"lift": LIFT_ROWS, "axes": AXES_ROWS, "place": PLACE_ROWS}
 
 # legend names of the methods cells are named by (others are shown as named)
 LABELS = {"p3po": "P3-PO, defaults (points + state without the gripper)",
           "p3po_whole_state": "P3-PO, points + the whole state (defaults until the 24th session)",
-          "p3po_noise": "P3-PO, defaults + 5 mm keypoint noise in training", "act": "ACT (96 px images + state)"}
+          "p3po_noise": "P3-PO, defaults + 5 mm keypoint noise in training", "act": "ACT (96 px images + state)",
+          "p3po_noshift": "P3-PO, defaults without the scene shift (to the 47th session)"}
 CELL = re.compile(r"(?P<method>.+)_s(?P<seed>\d+)__(?P<cond>[a-z0-9_]+)$")
 
 
@@ -98,7 +103,7 @@ def main() -> None:
     p.add_argument("--record", default="benchmarks/records/seeds_lift.json")
     p.add_argument("--figure", default="benchmarks/figures/seeds_lift.png")
     p.add_argument("--rows", default="lift", choices=sorted(TABLES), help="whose conditions: the main lift "
-                   "table's (success_table.py) or the axes lift's (xarm_axes.sh)")
+                   "table's (success_table.py), the axes lift's or the place task's (xarm_axes.sh)")
     p.add_argument("--title", default="xArm lift")
     p.add_argument("--versus", default="p3po,act",
                    help="A,B: also write A's lead over B per condition, in points, with its 95%% interval")

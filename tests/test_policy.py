@@ -21,6 +21,7 @@ from lerobot_p3po.policies.p3po.modeling_p3po import (
     Linear,
     P3POPolicy,
     TemporalEnsembler,
+    annotated_cameras,
     fit_state_view,
     shift_scene,
 )
@@ -179,6 +180,14 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
                                                                      "top_face": [None] * K}))
     with pytest.raises(P3POError, match="object_scale_jitter"):
         small_config(object_scale_jitter=1.5)
+    # Several cameras: an object seen by two is two groups, one a camera (each camera's points lie in its
+    # own frame, and its own pipeline tracks them), though the annotation gives it one id.
+    two = {"points": [[0, 0]] * K, "image_size": [64, 64], "object_ids": [0, 0, 0, 0],
+           "cameras": ["observation.images.front"] * 2 + ["observation.images.side"] * 2,
+           "camera": "observation.images.front", "image_sizes": {"observation.images.side": [48, 48]}}
+    found = annotated_cameras(small_config(annotation=two))
+    assert list(found) == ["observation.images.front", "observation.images.side"]
+    assert [g.tolist() for gs in found.values() for g in gs] == [[0, 1], [2, 3]]
 
 
 def test_scene_shift_moves_every_point_as_the_camera_sees_the_hand_move(tmp_path):
@@ -191,10 +200,21 @@ def test_scene_shift_moves_every_point_as_the_camera_sees_the_hand_move(tmp_path
     hand = position @ rotation.T + [0.1, 0.0, 0.8]  # the hand's two points straddle its place
     kp = np.concatenate([rng.normal(0.5, 0.1, (500, 6)), hand - [0.02, 0, 0], hand + [0.02, 0, 0]], axis=1)
     groups = [np.array([0, 1]), np.array([2, 3])]
-    view = fit_state_view(kp, position, groups)
-    np.testing.assert_allclose(view, rotation.T[:2], atol=1e-9)  # rows: the camera's view of the state's x, y
+    view = fit_state_view(kp, position, {"front": groups})
+    assert view.shape == (4, 2, 3)
+    for k in range(4):  # rows: the camera's view of the state's x, y, for every point of the camera
+        np.testing.assert_allclose(view[k], rotation.T[:2], atol=1e-9)
     with pytest.raises(P3POError, match="follows the state"):
-        fit_state_view(kp, position, [np.array([0, 1])])  # the hand not annotated
+        fit_state_view(kp, position, {"front": [np.array([0, 1])]})  # the hand not annotated
+    # A second camera (its points in its own frame, turned by another rotation) gets its own view.
+    side = np.array([[0, 1, 0], [0, 0, -1], [-1, 0, 0]], float)
+    hand_side = position @ side.T + [0, 0, 1.2]
+    kp2 = np.concatenate([kp, rng.normal(0.5, 0.1, (500, 3)), hand_side], axis=1)
+    two = fit_state_view(kp2, position, {"front": groups, "side": [np.array([4]), np.array([5])]})
+    np.testing.assert_allclose(two[:4], view, atol=1e-9)
+    np.testing.assert_allclose(two[4], side.T[:2], atol=1e-9)  # the side camera's table point: the side's view
+    with pytest.raises(P3POError, match="on side follows the state"):
+        fit_state_view(kp2, position, {"front": groups, "side": [np.array([4])]})  # no hand on the side camera
 
     torch.manual_seed(0)
     batch = batch_for(small_config(), b=64)
@@ -205,8 +225,14 @@ def test_scene_shift_moves_every_point_as_the_camera_sees_the_hand_move(tmp_path
     assert torch.allclose(d, d[:, :1].expand_as(d), atol=1e-6)  # one offset a sample, over its history
     assert d.abs().max() <= 0.03 + 1e-6 and d[:, 0, :2].std() > 0.01
     moved = (shifted - batch[OBS_KEYPOINTS]).unflatten(-1, (-1, 3))  # (B, T, K, 3)
-    expect = (d[..., :2] @ torch.as_tensor(view, dtype=torch.float32))[:, :, None].expand_as(moved)
+    expect = (d[..., :2] @ torch.as_tensor(view[0], dtype=torch.float32))[:, :, None].expand_as(moved)
     assert torch.allclose(moved, expect, atol=1e-6)  # every point by the same camera-frame offset
+    kp6, state6 = torch.randn(64, 3, 6 * 3), torch.randn(64, 3, 4)  # two cameras' six points
+    shifted, state = shift_scene(kp6, state6, torch.as_tensor(two, dtype=torch.float32), [0, 1], 0.03)
+    moved = (shifted - kp6).unflatten(-1, (-1, 3))
+    d = (state - state6)[..., :2]
+    for k, cam in ((0, view[0]), (3, view[0]), (4, side.T[:2]), (5, side.T[:2])):  # each point by its camera's view
+        assert torch.allclose(moved[:, :, k], d @ torch.as_tensor(cam, dtype=torch.float32), atol=1e-6)
 
     # Through the policy: the fit runs on the training frames, and refuses data where nothing follows the
     # state when the shift is asked for; the default (None) then trains without it, and says so in its config.

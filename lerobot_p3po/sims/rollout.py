@@ -66,9 +66,8 @@ def rollout(policy, pre, post, env, seed: int, max_steps: int = 250, scale: int 
     from lerobot.envs.utils import preprocess_observation
 
     policy.reset()
-    source = policy.keypoint_source()
-    record_keypoints(policy)
-    ann = source.annotation
+    recording = record_keypoints(policy)
+    ann = recording.annotation
     camera = ann.camera_names[0]  # the view drawn; its points only
     pick = ann.indices_of(camera)
     labels = [ann.labels[i] for i in pick]
@@ -80,7 +79,7 @@ def rollout(policy, pre, post, env, seed: int, max_steps: int = 250, scale: int 
         batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [env.task_description]})
         with torch.inference_mode():
             action = post(policy.select_action(batch))
-        kp = source.pipelines[0].last
+        kp = recording.last
         gt = obs["landmarks_px"].reshape(-1, 2)[idx] if len(idx) == len(labels) else None
         px = obs["pixels"]  # one camera: an array; several: a dict by camera name (observation.images.<name>)
         image = px if isinstance(px, np.ndarray) else px[camera.removeprefix("observation.images.")]

@@ -140,15 +140,28 @@ class PointPolicyNet(nn.Module):
 
 
 # ---- training augmentation ------------------------------------------------------------------
-def annotated_objects(config: P3POConfig) -> list[np.ndarray]:
-    """The point indices of each annotated object, grouped as the tracker groups them; one group of every
-    point where the dataset carried no annotation."""
+def annotated_cameras(config: P3POConfig) -> dict[str, list[np.ndarray]]:
+    """Each camera's annotated objects: the point indices of each, grouped as that camera's tracker groups
+    them (one pipeline a camera); one group of every point where the dataset carried no annotation."""
     from lerobot_p3po.imaging import group_points
 
     ann = config.annotation or {}
     if not ann.get("points"):
-        return [np.arange(config.num_points)]
-    return group_points(np.asarray(ann["points"], np.float64), tuple(ann["image_size"]), ann.get("object_ids"))
+        return {"": [np.arange(config.num_points)]}
+    points, ids = np.asarray(ann["points"], np.float64), ann.get("object_ids")
+    cameras = ann.get("cameras") or [ann.get("camera", "")] * len(points)
+    out = {}
+    for camera in dict.fromkeys(cameras):
+        on = np.flatnonzero(np.asarray(cameras) == camera)
+        size = (ann.get("image_sizes") or {}).get(camera, ann["image_size"])  # the first camera's: image_size
+        found = group_points(points[on], tuple(size), None if ids is None else [ids[i] for i in on])
+        out[camera] = [on[g] for g in found]
+    return out
+
+
+def annotated_objects(config: P3POConfig) -> list[np.ndarray]:
+    """The point indices of each annotated object, every camera's (annotated_cameras)."""
+    return [idx for groups in annotated_cameras(config).values() for idx in groups]
 
 
 def object_groups(config: P3POConfig) -> list[list[int]]:
@@ -191,33 +204,41 @@ def position_index(config: P3POConfig, axes: str = "xy") -> list[int]:
     return idx
 
 
-def fit_state_view(keypoints: np.ndarray, position: np.ndarray, groups: list[np.ndarray]) -> np.ndarray:
-    """How the camera sees a move of the state's (x, y): (2, 3), from the annotated object that follows the
-    state best (least squares of its points' mean on the state's position; the hand's points, whose
-    midpoint moves with the hand whatever the fingers do). keypoints (N, K*3), position (N, 2 or 3): x, y
-    (and z, fitted too so that a height that goes with x or y does not leak into them)."""
+def fit_state_view(keypoints: np.ndarray, position: np.ndarray, cameras: dict[str, list[np.ndarray]]) -> np.ndarray:
+    """How each camera sees a move of the state's (x, y): (K, 2, 3), each point its camera's view, fitted
+    from that camera's annotated object (`cameras`: camera -> its objects' point indices) that follows
+    the state best (least squares of its points' mean on the state's position; the hand's points, whose
+    midpoint moves with the hand whatever the fingers do). keypoints (N, K*3), each camera's points in
+    its own frame; position (N, 2 or 3): x, y (and z, fitted too so that a height that goes with x or y
+    does not leak into them)."""
     pts = keypoints.reshape(len(keypoints), -1, 3)
     design = np.concatenate([position, np.ones((len(position), 1))], axis=1)
-    best, view = -np.inf, None
-    for idx in groups:
-        mean = pts[:, idx].mean(1)
-        coef, *_ = np.linalg.lstsq(design, mean, rcond=None)
-        spread = ((mean - mean.mean(0)) ** 2).sum()
-        r2 = 1 - ((design @ coef - mean) ** 2).sum() / max(spread, 1e-12)
-        if r2 > best:
-            best, view = r2, coef[:2]
-    if best < 0.9:
-        raise P3POError(f"no annotated object follows the state's x and y (best R^2 {best:.2f}): "
-                        "--policy.scene_shift_m needs the hand annotated (e.g. its fingertips), or leave it 0")
-    return view
+    views = np.zeros((pts.shape[1], 2, 3))
+    for camera, groups in cameras.items():
+        best, view = -np.inf, None
+        for idx in groups:
+            mean = pts[:, idx].mean(1)
+            coef, *_ = np.linalg.lstsq(design, mean, rcond=None)
+            spread = ((mean - mean.mean(0)) ** 2).sum()
+            r2 = 1 - ((design @ coef - mean) ** 2).sum() / max(spread, 1e-12)
+            if r2 > best:
+                best, view = r2, coef[:2]
+        if best < 0.9:
+            on = f" on {camera}" if len(cameras) > 1 else ""
+            raise P3POError(f"no annotated object{on} follows the state's x and y (best R^2 {best:.2f}): "
+                            "--policy.scene_shift_m needs the hand annotated (e.g. its fingertips) on each camera, "
+                            "or leave it 0")
+        for idx in groups:
+            views[idx] = view
+    return views
 
 
 def shift_scene(kp: Tensor, state: Tensor, view: Tensor, index: list[int], shift_m: float) -> tuple[Tensor, Tensor]:
     """(B, T, K*3) keypoints and (B, T, S) state with the whole scene moved by one horizontal offset per
     sample, uniform in [-shift_m, shift_m] on the state's x and y, the same over the history: every point
-    by the offset as the camera sees it (`view`, fit_state_view), the hand's x and y by the offset."""
+    by the offset as its camera sees it (`view` (K, 2, 3), fit_state_view), the hand's x and y by the offset."""
     d = shift_m * (2 * torch.rand(len(kp), 1, 2, device=kp.device, dtype=kp.dtype) - 1)  # (B, 1, 2)
-    kp = (kp.unflatten(-1, (-1, 3)) + (d @ view.to(kp))[:, :, None]).flatten(-2)
+    kp = (kp.unflatten(-1, (-1, 3)) + torch.einsum("bti,kij->btkj", d, view.to(kp))).flatten(-2)
     state = state.clone()
     state[..., index] += d
     return kp, state
@@ -318,13 +339,16 @@ class P3POPolicy(PreTrainedPolicy):
         try:
             index = position_index(self.config, "xyz")  # first: without the state there is no column
             position = self.frames.columns[OBS_STATE].numpy()[:, index]
-            view = fit_state_view(kp, position.astype(np.float64), annotated_objects(self.config))
+            cameras = annotated_cameras(self.config)
+            view = fit_state_view(kp, position.astype(np.float64), cameras)
         except P3POError as e:
             if required:
                 raise
             logger.info(f"p3po does not shift the scene in training: {e}")
             return None
-        logger.info(f"scene shift: the state's x and y move the points by {np.round(view, 3).tolist()} (camera frame)")
+        for camera, groups in cameras.items():
+            logger.info(f"scene shift{f' ({camera})' * bool(camera)}: the state's x and y move the points by "
+                        f"{np.round(view[groups[0][0]], 3).tolist()} (camera frame)")
         return torch.as_tensor(view, dtype=torch.float32)
 
     def get_optim_params(self) -> dict:
