@@ -5,7 +5,8 @@
     .venv/bin/python benchmarks/seeds_table.py --rows axes --record benchmarks/records/seeds_axes_scales.json \
         --figure benchmarks/figures/seeds_axes_scales.png --cells ... --out ...   # the three-size axes lift
     .venv/bin/python benchmarks/seeds_table.py --rows place --record benchmarks/records/seeds_place.json \
-        --figure benchmarks/figures/seeds_place.png --title "xArm place" --cells ... --out ...   # the place task
+        --figure benchmarks/figures/seeds_place.png --title "xArm place" --versus p3po_shift,act \
+        --cells ... --out ...   # the place task
 
 Reads the cells of benchmarks/success_table.py named `<method>_s<seed>__<condition>` (one
 lerobot-eval per trained seed and condition) and writes seeds.md (a row per condition, a column per
@@ -49,6 +50,7 @@ TABLES = {"lift": LIFT_ROWS, "axes": AXES_ROWS, "place": PLACE_ROWS}
 LABELS = {"p3po": "P3-PO, defaults (points + state without the gripper)",
           "p3po_whole_state": "P3-PO, points + the whole state (defaults until the 24th session)",
           "p3po_noise": "P3-PO, defaults + 5 mm keypoint noise in training", "act": "ACT (96 px images + state)",
+          "p3po_shift": "P3-PO, defaults (points + state without the gripper, the scene shift: the 48th's)",
           "p3po_noshift": "P3-PO, defaults without the scene shift (to the 47th session)"}
 CELL = re.compile(r"(?P<method>.+)_s(?P<seed>\d+)__(?P<cond>[a-z0-9_]+)$")
 
