@@ -188,6 +188,9 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
     found = annotated_cameras(small_config(annotation=two))
     assert list(found) == ["observation.images.front", "observation.images.side"]
     assert [g.tolist() for gs in found.values() for g in gs] == [[0, 1], [2, 3]]
+    world = small_config(annotation=two, pipeline={"frame": "world"})  # the points of both in one frame
+    assert list(annotated_cameras(world, frames=True)) == [""] and len(annotated_cameras(world)) == 2
+    assert len(annotated_cameras(small_config(annotation=two), frames=True)) == 2
 
 
 def test_scene_shift_moves_every_point_as_the_camera_sees_the_hand_move(tmp_path):

@@ -140,9 +140,11 @@ class PointPolicyNet(nn.Module):
 
 
 # ---- training augmentation ------------------------------------------------------------------
-def annotated_cameras(config: P3POConfig) -> dict[str, list[np.ndarray]]:
+def annotated_cameras(config: P3POConfig, frames: bool = False) -> dict[str, list[np.ndarray]]:
     """Each camera's annotated objects: the point indices of each, grouped as that camera's tracker groups
-    them (one pipeline a camera); one group of every point where the dataset carried no annotation."""
+    them (one pipeline a camera); one group of every point where the dataset carried no annotation.
+    `frames`: by the frame the points lie in instead: every camera's in one where the pipeline wrote
+    them in the world frame."""
     from lerobot_p3po.imaging import group_points
 
     ann = config.annotation or {}
@@ -156,6 +158,8 @@ def annotated_cameras(config: P3POConfig) -> dict[str, list[np.ndarray]]:
         size = (ann.get("image_sizes") or {}).get(camera, ann["image_size"])  # the first camera's: image_size
         found = group_points(points[on], tuple(size), None if ids is None else [ids[i] for i in on])
         out[camera] = [on[g] for g in found]
+    if frames and (config.pipeline or {}).get("frame") == "world":
+        return {"": [idx for groups in out.values() for idx in groups]}
     return out
 
 
@@ -339,7 +343,7 @@ class P3POPolicy(PreTrainedPolicy):
         try:
             index = position_index(self.config, "xyz")  # first: without the state there is no column
             position = self.frames.columns[OBS_STATE].numpy()[:, index]
-            cameras = annotated_cameras(self.config)
+            cameras = annotated_cameras(self.config, frames=True)
             view = fit_state_view(kp, position.astype(np.float64), cameras)
         except P3POError as e:
             if required:
