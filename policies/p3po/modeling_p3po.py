@@ -352,7 +352,7 @@ class P3POPolicy(PreTrainedPolicy):
             return None
         for camera, groups in cameras.items():
             logger.info(f"scene shift{f' ({camera})' * bool(camera)}: the state's x and y move the points by "
-                        f"{np.round(view[groups[0][0]], 3).tolist()} (camera frame)")
+                        f"{np.round(view[groups[0][0]], 3).tolist()} (in the points' frame)")
         return torch.as_tensor(view, dtype=torch.float32)
 
     def get_optim_params(self) -> dict:
