@@ -80,7 +80,8 @@ class P3POConfig(PreTrainedConfig):
     place relative to the hand, not where it lay in the demonstrations: the xArm place task's new object
     22 -> 26 and 22 -> 23 of 30 (2 training seeds; a modest gain; RESULTS.md, forty-eighth session).
     None: DEFAULT_SCENE_SHIFT_M where the state names the hand's x and y (`*.x`, `*.y`) and an annotated
-    object follows them on every camera, else 0 (set when training starts and saved); 0: off. A value > 0 needs 3D points and those state entries."""
+    object follows them on every camera, else 0 (set when training starts and saved); 0: off. A value > 0
+    needs 3D points and those state entries."""
     point_dim: int | None = None
     """Values per keypoint the encoder reads: 3 (x, y, z), or 2 (u, v: a --depth=none dataset, whose z is
     always 0); None: from the dataset's pipeline settings when training starts (older checkpoints: 3)."""
