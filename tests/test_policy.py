@@ -34,6 +34,8 @@ from lerobot_p3po.pipeline import PipelineSettings
 
 from helpers import A, BIN, K, LANDMARKS, landmark_annotation, make_keypoint_dataset, run, run_ok
 
+LABELS = [f"p{i}" for i in range(K)]  # the point names of the minimal annotation dicts below
+
 
 def small_config(**kw) -> P3POConfig:
     base = {
@@ -160,7 +162,7 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
     """Training only: an object on a measured top face (points 0-2) is spread about its mean by one factor
     per sample, over the whole history; the hand's point (3, no top face) is left as it is."""
     torch.manual_seed(0)
-    ann = {"points": [[0, 0]] * K, "image_size": [64, 64], "object_ids": [0, 0, 0, 1],
+    ann = {"points": [[0, 0]] * K, "labels": LABELS, "image_size": [64, 64], "object_ids": [0, 0, 0, 1],
            "top_face": [[0, 0, 1], [1, 1, 1], [-1, -1, 1], None]}
     policy = P3POPolicy(small_config(object_scale_jitter=0.4, annotation=ann))
     batch = batch_for(policy.config, b=16)
@@ -175,14 +177,13 @@ def test_object_scale_jitter_spreads_each_handled_object_about_its_mean():
     assert 0.6 <= f.min() and f.max() <= 1.4 and f.std() > 0.1
     assert torch.equal(evaluation, batch[OBS_KEYPOINTS])
     with pytest.raises(P3POError, match="top faces"):
-        P3POPolicy(small_config(object_scale_jitter=0.4, annotation={"points": [[0, 0]] * K, "image_size": [64, 64],
-                                                                     "object_ids": [0, 0, 1, 1],
+        P3POPolicy(small_config(object_scale_jitter=0.4, annotation={**ann, "object_ids": [0, 0, 1, 1],
                                                                      "top_face": [None] * K}))
     with pytest.raises(P3POError, match="object_scale_jitter"):
         small_config(object_scale_jitter=1.5)
     # Several cameras: an object seen by two is two groups, one a camera (each camera's points lie in its
     # own frame, and its own pipeline tracks them), though the annotation gives it one id.
-    two = {"points": [[0, 0]] * K, "image_size": [64, 64], "object_ids": [0, 0, 0, 0],
+    two = {"points": [[0, 0]] * K, "labels": LABELS, "image_size": [64, 64], "object_ids": [0, 0, 0, 0],
            "cameras": ["observation.images.front"] * 2 + ["observation.images.side"] * 2,
            "camera": "observation.images.front", "image_sizes": {"observation.images.side": [48, 48]}}
     found = annotated_cameras(small_config(annotation=two))

@@ -142,22 +142,19 @@ class PointPolicyNet(nn.Module):
 # ---- training augmentation ------------------------------------------------------------------
 def annotated_cameras(config: P3POConfig, frames: bool = False) -> dict[str, list[np.ndarray]]:
     """Each camera's annotated objects: the point indices of each, grouped as that camera's tracker groups
-    them (one pipeline a camera); one group of every point where the dataset carried no annotation.
-    `frames`: by the frame the points lie in instead: every camera's in one where the pipeline wrote
-    them in the world frame."""
+    them (one pipeline a camera: Annotation.for_camera); one group of every point where the dataset carried
+    no annotation. `frames`: by the frame the points lie in instead: every camera's in one where the
+    pipeline wrote them in the world frame."""
+    from lerobot_p3po.annotation import Annotation
     from lerobot_p3po.imaging import group_points
 
-    ann = config.annotation or {}
-    if not ann.get("points"):
+    if not (config.annotation or {}).get("points"):
         return {"": [np.arange(config.num_points)]}
-    points, ids = np.asarray(ann["points"], np.float64), ann.get("object_ids")
-    cameras = ann.get("cameras") or [ann.get("camera", "")] * len(points)
+    ann = Annotation.from_dict(config.annotation)
     out = {}
-    for camera in dict.fromkeys(cameras):
-        on = np.flatnonzero(np.asarray(cameras) == camera)
-        size = (ann.get("image_sizes") or {}).get(camera, ann["image_size"])  # the first camera's: image_size
-        found = group_points(points[on], tuple(size), None if ids is None else [ids[i] for i in on])
-        out[camera] = [on[g] for g in found]
+    for camera in ann.camera_names:
+        one, on = ann.for_camera(camera), np.asarray(ann.indices_of(camera))
+        out[camera] = [on[g] for g in group_points(one.points_array, tuple(one.image_size), one.object_ids)]
     if frames and (config.pipeline or {}).get("frame") == "world":
         return {"": [idx for groups in out.values() for idx in groups]}
     return out
