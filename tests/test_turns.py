@@ -99,3 +99,26 @@ def test_a_lifted_object_s_distance_is_read_off_the_depth_image_where_its_sample
     half = farther.copy()
     half[:, 32:] = 2.0
     assert shape.depth(half, origin, q, 0.0) is None
+
+
+def test_a_moving_lifted_hand_s_points_are_refined_only_towards_or_away_from_its_middle(turning):
+    """The turned 3D shape puts a hand's points; their patches may only move them along the line from the
+    points' middle (the fingers closing), not across it, where the far fingertip's sliver of a patch
+    matched best 3 px off its landmark. With `refine_radial=False` (refined along every pinned
+    direction, the tracker before) the points do move across."""
+    frames, world = turning
+    across = {}
+    for radial in (True, False):
+        pipe = _pipeline(frames, world, refine_radial=radial)
+        worst = 0.0
+        for rgb, depth, k, *_ in frames:
+            pipe(rgb, depth, k, world)
+            hand = pipe.tracker._objects[1]
+            placed = np.array([hand.point(j) for j in range(len(hand.index))])  # where the shape puts them
+            out = pipe.tracker.points[hand.index]  # after the refinement
+            r = placed - placed.mean(0)
+            r /= np.linalg.norm(r, axis=1, keepdims=True)
+            d = out - placed
+            worst = max(worst, float(np.abs(d[:, 0] * r[:, 1] - d[:, 1] * r[:, 0]).max()))
+        across[radial] = worst
+    assert across[True] < 1e-3 and across[False] > 0.5, across

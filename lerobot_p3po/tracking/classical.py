@@ -245,6 +245,14 @@ class ClassicalTrackerOptions:
     episodes' medians; benchmarks/RESULTS.md, thirteenth session)."""
     refine_score: float = 0.55
     """A point's patch NCC (per channel) above which the refined position is taken."""
+    refine_radial: bool = True
+    """A lifted object that moves by itself (it has not stood still while another moved: a hand) has its
+    points refined only along the line from its points' middle (a gripper's fingers closing), not across
+    it: its turned 3D shape already puts them, and the far fingertip's patch, a sliver beside the palm,
+    matched best ~3 px across from its landmark and pulled the point there (cylinder, worst of 5
+    annotations: left fingertip 2.70 -> 1.25 px median; delta_avg up on all five keypoint_shapes
+    conditions). False: refined along every direction its patch pins down, as before (RESULTS.md,
+    fiftieth session)."""
     visible_score: float = 0.15
     """A point's patch NCC (per channel) below which it is flagged not visible (something covers it)."""
     lost_score: float = 0.25
@@ -475,10 +483,16 @@ class ClassicalTracker:
             # Point refinement by NCC (edges and corners pin a point down; scores sum over channels).
             norm = float(sum(1 for c in o.ch_weights if c))
             turn = rotation(a) if a else None
+            placed = [o.point(j) for j in range(len(o.patches))]
+            radial = o.shape is not None and opt.refine_radial and moves_itself  # a hand, not what it comes to
+            middle = np.mean(placed, axis=0)
             for j, (patch, prep) in enumerate(o.patches):
-                pred = o.point(j) - off
+                pred = placed[j] - off
                 p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, opt.refine_px, turn=turn)
                 pin = o.pinned[j] if turn is None else turn @ o.pinned[j] @ turn.T
+                if radial:  # along the line from the points' middle only (fingers closing), not across it
+                    r = (placed[j] - middle) / max(float(np.linalg.norm(placed[j] - middle)), 1e-6)
+                    pin = np.outer(r, r).astype(np.float32) @ pin
                 q = pred + pin @ (p - pred) if psc >= opt.refine_score * norm else pred
                 self.points[o.index[j]] = q + off
                 self.patch_score[o.index[j]] = psc
