@@ -18,7 +18,8 @@ this tracker follows OBJECTS, not pixels:
           about the world's vertical while it moves (`turn_step_deg`, shape3d.py): a wrist's yaw
           under an oblique camera is no turn of the image. Each point is then
           refined with a patch of its own surroundings, close to the object-level prediction
-          (an object's parts may move a little on their own: closing fingers);
+          (an object's parts may move a little on their own: closing fingers; a moving lifted
+          hand's points only along the line from their middle, `refine_radial`);
   occlude a point whose patch no longer matches (something in front of it) is flagged not visible
           and moves with its object, so it never drifts onto the occluder; an object whose
           template no longer matches at all holds its last placement.
