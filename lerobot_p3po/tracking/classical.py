@@ -486,7 +486,7 @@ class ClassicalTracker:
             turn = rotation(a) if a else None
             placed = [o.point(j) for j in range(len(o.patches))]
             radial = o.shape is not None and opt.refine_radial and moves_itself  # a hand, not what it comes to
-            middle = np.mean(placed, axis=0)
+            middle = np.mean(placed, axis=0) if radial else None
             for j, (patch, prep) in enumerate(o.patches):
                 pred = placed[j] - off
                 p, psc, _ = _search(ch, pred, s, patch, prep, o.ch_weights, opt.refine_px, turn=turn)
