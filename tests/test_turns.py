@@ -10,6 +10,7 @@ from lerobot_p3po.annotation import Annotation
 from lerobot_p3po.pipeline import KeypointPipeline, PipelineSettings
 from lerobot_p3po.sims.xarm.env import XarmLiftEnv
 from lerobot_p3po.sims.xarm.expert import run_expert_episode
+from lerobot_p3po.tracking.classical import ClassicalTrackerOptions
 from lerobot_p3po.tracking.shape3d import Shape3D
 
 POINTS = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip", "right_fingertip"]
@@ -67,7 +68,7 @@ def test_the_far_fingertip_is_lifted_at_the_near_one_s_height_not_at_the_palm_be
 def test_a_turning_wrist_s_far_fingertip_is_followed_in_3d_where_the_image_template_loses_it(turning):
     frames, world = turning
     err = {}
-    for step in (6.0, 0.0):  # the default; no 3D shapes (the image template, as before)
+    for step in (ClassicalTrackerOptions.turn_step_deg, 0.0):  # the default; no 3D shapes (the image template)
         pipe = _pipeline(frames, world, turn_step_deg=step)
         left = []
         for rgb, depth, k, gt, _, vis in frames:
@@ -75,7 +76,7 @@ def test_a_turning_wrist_s_far_fingertip_is_followed_in_3d_where_the_image_templ
             if vis[LEFT]:
                 left.append(np.linalg.norm(f.points_2d[LEFT] - gt[LEFT]))
         err[step] = np.median(left[20:])  # once the wrist has turned
-    assert err[6.0] < 4.0 and err[0.0] > 8.0, err
+    assert err[ClassicalTrackerOptions.turn_step_deg] < 4.0 and err[0.0] > 8.0, err
 
 
 def test_a_lifted_object_s_distance_is_read_off_the_depth_image_where_its_samples_agree():
@@ -122,3 +123,29 @@ def test_a_moving_lifted_hand_s_points_are_refined_only_towards_or_away_from_its
             worst = max(worst, float(np.abs(d[:, 0] * r[:, 1] - d[:, 1] * r[:, 0]).max()))
         across[radial] = worst
     assert across[True] < 1e-3 and across[False] > 0.5, across
+
+
+def test_the_depth_image_s_fit_turns_the_hand_nearer_the_wrist_s_yaw_than_its_appearance_alone(turning):
+    """The appearance score of a turn is dominated by the palm and the near finger: on seed 95000 it
+    peaks past the wrist's true yaw and leaves the far fingertip off across the fingers' line. With the
+    depth image's fit of the turned shape in the score (`turn_depth_weight`, the default) the tracked yaw
+    is nearer the true one and the far fingertip follows (frames 20-60, once the wrist has turned:
+    yaw 6.2 against 9.5 degrees, the far fingertip 3.0 against 4.4 px on this machine)."""
+    frames, world = turning
+    to_world = world[:3, :3]  # the fingertips' line seen in the world's horizontal plane
+    yaw_err, left_err = {}, {}
+    for weight in (ClassicalTrackerOptions.turn_depth_weight, 0.0):
+        pipe = _pipeline(frames, world, turn_depth_weight=weight)
+        tracked, true, left = [], [], []
+        for rgb, depth, k, gt, gt3, vis in frames:
+            f = pipe(rgb, depth, k, world)
+            left.append(np.linalg.norm(f.points_2d[LEFT] - gt[LEFT]) if vis[LEFT] else np.nan)
+            d = to_world @ (gt3[LEFT] - gt3[LEFT + 1])
+            true.append(np.arctan2(d[1], d[0]))
+            tracked.append(pipe.tracker._objects[1].yaw)
+        off = np.angle(np.exp(1j * (np.array(tracked) - (np.array(true) - true[0]))))
+        yaw_err[weight] = float(np.degrees(np.median(np.abs(off[20:]))))
+        left_err[weight] = float(np.nanmedian(left[20:]))
+    on = ClassicalTrackerOptions.turn_depth_weight
+    assert on > 0 and yaw_err[on] < 0.75 * yaw_err[0.0], yaw_err
+    assert left_err[on] < 3.5 and left_err[0.0] > 4.0, left_err

@@ -16,7 +16,8 @@ this tracker follows OBJECTS, not pixels:
           the current scale wins unless another clearly beats it. An object of 2+ points seen with
           depth and the camera's pose (a hand) is lifted to 3D on its first frame and also turned
           about the world's vertical while it moves (`turn_step_deg`, shape3d.py): a wrist's yaw
-          under an oblique camera is no turn of the image. Each point is then
+          under an oblique camera is no turn of the image; a turn's score adds how well the turned
+          shape fits the depth image (`turn_depth_weight`). Each point is then
           refined with a patch of its own surroundings, close to the object-level prediction
           (an object's parts may move a little on their own: closing fingers; a moving lifted
           hand's points only along the line from their middle, `refine_radial`);
@@ -211,7 +212,7 @@ class ClassicalTrackerOptions:
     better (benchmarks/RESULTS.md, session 7)."""
     angle_margin: float = 0.06
     """Another angle must beat the current one by this score (no drift of the angle under occlusion)."""
-    turn_step_deg: float = 6.0
+    turn_step_deg: float = 3.0
     """Turn about the world's vertical tried per frame either way, in `turn_looks` steps, by an object of
     2+ points lifted to 3D (shape3d.py: the frames come with depth, intrinsics and extrinsics; not one
     the caller places itself, `placed`: the pipeline's objects on a measured top face) that moves by itself: it has not
@@ -220,7 +221,9 @@ class ClassicalTrackerOptions:
     it moved `turn_min_motion_px` over its last frame. A wrist turns ~3 degrees a frame, and the score
     of a turn has false peaks a step or two beside the true one. 0: no 3D shapes (the image template
     only). On the xArm axes' +-90 degree turns, worst of 5 annotations: within 5 px 0.820 -> 0.909, the
-    hand's far fingertip 0.20 -> 0.55-0.67 (benchmarks/RESULTS.md, forty-fourth session)."""
+    hand's far fingertip 0.20 -> 0.55-0.67 (benchmarks/RESULTS.md, forty-fourth session). 3 degrees
+    (was 6) with the depth fit below: the finer grid alone bought nothing (the appearance score's peak
+    sat 3-12 degrees past the true turn)."""
     depth_scale: bool = True
     """A lifted object's scale is read off each frame's depth (its first frame's depth over its depth
     now, Shape3D.depth), not searched: a searched scale trades off against the turn (a hand coming
@@ -228,10 +231,20 @@ class ClassicalTrackerOptions:
     readings disagree the scale is searched as before. Place task, 6 expert episodes:
     right fingertip within 5 px 0.72 -> 0.99; keypoint_shapes worst of 5 annotations: prism 0.941 ->
     0.961, capsule 0.800 -> 0.821, rotated +-90 0.909 -> 0.914 (RESULTS.md, forty-fifth session)."""
-    turn_looks: int = 3
-    """Turns tried either way per frame: 1..turn_looks steps of turn_step_deg."""
+    turn_looks: int = 4
+    """Turns tried either way per frame: 1..turn_looks steps of turn_step_deg (up to 12 degrees a frame)."""
     turn_margin: float = 0.0
     """Another turn must beat the current one by this score."""
+    turn_depth_weight: float = 2.0
+    """Weight of the depth image's fit in a turn's score: the share of the shape's samples whose depth
+    readings agree, within `turn_depth_tol_m`, on where the turned shape lies (Shape3D.agreement). The
+    appearance score is dominated by the palm and the near finger and peaked 3-12 degrees past the true
+    wrist yaw (the far fingertip 4-5 px off, across the fingers' line); the depth fit peaks within a step
+    of it while the hand is free. Worst of 5 annotations, rotated +-90: wrist yaw error median 7.1 -> 1.9
+    degrees, within 5 px 0.917 -> 0.961, delta_avg 0.849 -> 0.893 (RESULTS.md, fifty-first session).
+    0: the appearance score alone."""
+    turn_depth_tol_m: float = 0.01
+    """Depth readings within this of their median agree (Shape3D.agreement)."""
     turn_min_motion_px: float = 0.5
     """An object that moved less than this (px) over its last frame is not turned: a thing at rest does not
     turn, and its score's false peaks would turn it (a hand held still, the first frames' objects)."""
@@ -408,6 +421,15 @@ class ClassicalTracker:
                 self._carrier[g] = None
         return list(self._carrier)
 
+    def _depth_fit(self, o: _Object, at: np.ndarray, scale: float, yaw: float) -> float:
+        """turn_depth_weight times the share of `o`'s 3D shape, turned by `yaw` with its origin at image px
+        `at`, that this frame's depth image agrees with (0 without depth or weight)."""
+        w = self.options.turn_depth_weight
+        if not w or self._geometry is None:
+            return 0.0
+        return w * o.shape.agreement(self._geometry[0], at, scale * o.offsets(yaw, at), yaw,
+                                     self.options.turn_depth_tol_m)
+
     def track(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not self._objects:
             raise P3POError("ClassicalTracker.track called before init")
@@ -455,12 +477,15 @@ class ClassicalTracker:
                 # Turns are tried where the looks above placed the object, +-1 px: a turn that could also
                 # move the template over the whole window took the hand onto a cube it had started over
                 # (RESULTS.md, forty-fourth session).
+                # Each turn's score adds the depth image's fit of the turned shape (turn_depth_weight).
                 step = np.deg2rad(opt.turn_step_deg)
+                total = best[1] + self._depth_fit(o, best[0] + off, best[2], best[4])
                 for yaw in [o.yaw + d * n * step for d in (-1, 1) for n in range(1, opt.turn_looks + 1)]:
                     org, sc, _ = _search(ch, best[0], best[2], o.tmpl, o.prep, o.ch_weights, 1, sig, None,
                                          o.offsets(yaw, expected))
-                    if sc > best[1] + opt.turn_margin:
-                        best = (org, sc, best[2], best[3], yaw)
+                    fit = sc + self._depth_fit(o, org + off, best[2], yaw)
+                    if fit > total + opt.turn_margin:
+                        best, total = (org, sc, best[2], best[3], yaw), fit
             org, sc, s, a, yaw = best
             if o.init_score is None:
                 o.init_score = max(sc, 1e-3)

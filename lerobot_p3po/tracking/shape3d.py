@@ -54,12 +54,9 @@ class Shape3D:
     axis: np.ndarray
     inner: np.ndarray  # (S,) bool: the samples that read the object itself on the first frame
 
-    def depth(self, depth: np.ndarray, at: np.ndarray, q: np.ndarray, yaw: float) -> float | None:
-        """The depth of the object's origin on a frame with z-depth `depth`, its origin seen at image px
-        `at` and its samples at `at + q` (their image offsets there): each inner sample's reading less its
-        turned offset's depth, the median (a sample that now sees past the object or an occluder is
-        outvoted). None with too few valid readings, or where they disagree: fewer than DEPTH_AGREE of
-        them within DEPTH_TOL_M of the median (a silhouette that took in what the object started over)."""
+    def _readings(self, depth: np.ndarray, at: np.ndarray, q: np.ndarray, yaw: float) -> np.ndarray:
+        """Each inner sample's depth reading less its turned offset's depth: the origin's depth it implies
+        (valid readings only; the object's origin seen at image px `at`, its samples at `at + q`)."""
         px = np.asarray(at, np.float64) + np.asarray(q, np.float64)
         u = np.round(px[self.inner, 0]).astype(int)
         v = np.round(px[self.inner, 1]).astype(int)
@@ -67,11 +64,25 @@ class Shape3D:
         d = depth[v[ok], u[ok]].astype(np.float64)
         dz = ((self.samples[self.inner][ok] - self.axis) @ about(self.up, yaw).T + self.axis)[:, 2]
         good = np.isfinite(d) & (d > 0)
-        if good.sum() < 8:
+        return d[good] - dz[good]
+
+    def depth(self, depth: np.ndarray, at: np.ndarray, q: np.ndarray, yaw: float) -> float | None:
+        """The depth of the object's origin on a frame with z-depth `depth`, its origin seen at image px
+        `at` and its samples at `at + q` (their image offsets there): each inner sample's reading less its
+        turned offset's depth, the median (a sample that now sees past the object or an occluder is
+        outvoted). None with too few valid readings, or where they disagree: fewer than DEPTH_AGREE of
+        them within DEPTH_TOL_M of the median (a silhouette that took in what the object started over)."""
+        z = self._readings(depth, at, q, yaw)
+        if len(z) < 8:
             return None
-        z = d[good] - dz[good]
         m = float(np.median(z))
         return m if float((np.abs(z - m) < DEPTH_TOL_M).mean()) >= DEPTH_AGREE else None
+
+    def agreement(self, depth: np.ndarray, at: np.ndarray, q: np.ndarray, yaw: float, tol: float) -> float:
+        """The share of the inner samples whose readings (`_readings`) lie within `tol` of their median:
+        how well the shape turned by `yaw` fits the depth image (a sample without a reading counts against)."""
+        z = self._readings(depth, at, q, yaw)
+        return 0.0 if len(z) < 8 else float((np.abs(z - np.median(z)) < tol).sum() / self.inner.sum())
 
     @classmethod
     def lift(cls, depth: np.ndarray, k: np.ndarray, up: np.ndarray, mask: np.ndarray, box_origin: np.ndarray,
