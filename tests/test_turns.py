@@ -14,7 +14,7 @@ from lerobot_p3po.tracking.classical import ClassicalTrackerOptions
 from lerobot_p3po.tracking.shape3d import Shape3D
 
 POINTS = ["object_top_center", "object_top_corner_pp", "object_top_corner_mm", "left_fingertip", "right_fingertip"]
-LEFT = POINTS.index("left_fingertip")
+LEFT, RIGHT = POINTS.index("left_fingertip"), POINTS.index("right_fingertip")
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +129,7 @@ def test_the_depth_image_s_fit_turns_the_hand_nearer_the_wrist_s_yaw_than_its_ap
     """The appearance score of a turn is dominated by the palm and the near finger: on seed 95000 it
     peaks past the wrist's true yaw and leaves the far fingertip off across the fingers' line. With the
     depth image's fit of the turned shape in the score (`turn_depth_weight`, the default) the tracked yaw
-    is nearer the true one and the far fingertip follows (frames 20-60, once the wrist has turned:
+    is nearer the true one and the far fingertip follows (frames 20-59, once the wrist has turned:
     yaw 6.2 against 9.5 degrees, the far fingertip 3.0 against 4.4 px on this machine)."""
     frames, world = turning
     to_world = world[:3, :3]  # the fingertips' line seen in the world's horizontal plane
@@ -140,7 +140,7 @@ def test_the_depth_image_s_fit_turns_the_hand_nearer_the_wrist_s_yaw_than_its_ap
         for rgb, depth, k, gt, gt3, vis in frames:
             f = pipe(rgb, depth, k, world)
             left.append(np.linalg.norm(f.points_2d[LEFT] - gt[LEFT]) if vis[LEFT] else np.nan)
-            d = to_world @ (gt3[LEFT] - gt3[LEFT + 1])
+            d = to_world @ (gt3[LEFT] - gt3[RIGHT])
             true.append(np.arctan2(d[1], d[0]))
             tracked.append(pipe.tracker._objects[1].yaw)
         off = np.angle(np.exp(1j * (np.array(tracked) - (np.array(true) - true[0]))))
