@@ -32,6 +32,7 @@ from lerobot_p3po.geometry import project, unproject
 # forty-fifth session).
 DEPTH_TOL_M = 0.02
 DEPTH_AGREE = 0.6
+MIN_READINGS = 8  # fewer valid depth readings than this say nothing (no lift, no depth, no fit)
 
 
 def about(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -73,7 +74,7 @@ class Shape3D:
         outvoted). None with too few valid readings, or where they disagree: fewer than DEPTH_AGREE of
         them within DEPTH_TOL_M of the median (a silhouette that took in what the object started over)."""
         z = self._readings(depth, at, q, yaw)
-        if len(z) < 8:
+        if len(z) < MIN_READINGS:
             return None
         m = float(np.median(z))
         return m if float((np.abs(z - m) < DEPTH_TOL_M).mean()) >= DEPTH_AGREE else None
@@ -82,7 +83,7 @@ class Shape3D:
         """The share of the inner samples whose readings (`_readings`) lie within `tol` of their median:
         how well the shape turned by `yaw` fits the depth image (a sample without a reading counts against)."""
         z = self._readings(depth, at, q, yaw)
-        return 0.0 if len(z) < 8 else float((np.abs(z - np.median(z)) < tol).sum() / self.inner.sum())
+        return 0.0 if len(z) < MIN_READINGS else float((np.abs(z - np.median(z)) < tol).sum() / self.inner.sum())
 
     @classmethod
     def lift(cls, depth: np.ndarray, k: np.ndarray, up: np.ndarray, mask: np.ndarray, box_origin: np.ndarray,
@@ -95,7 +96,7 @@ class Shape3D:
         h, w = mask.shape
         z = depth[y0 : y0 + h, x0 : x0 + w][mask]
         z = z[np.isfinite(z) & (z > 0)]
-        if len(z) < 8:
+        if len(z) < MIN_READINGS:
             return None
         lo, zc, hi = np.percentile(z, [5, 50, 95])
 
